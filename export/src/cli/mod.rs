@@ -1,0 +1,42 @@
+//! Command-line parsing, one module per subcommand.
+
+mod eval;
+mod render;
+mod stats;
+mod synth;
+mod train;
+
+use clap::{Parser, Subcommand};
+
+/// Synthetic data, training, few-shot adaptation, evaluation and bundles for lidarseg.
+#[derive(Debug, Parser)]
+#[command(name = "lidarseg-export", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Generates a synthetic SemanticKITTI dataset with a simulated LiDAR.
+    Synth(synth::SynthArgs),
+    /// Prints per-split, per-class point counts and scans containing each class.
+    Stats(stats::StatsArgs),
+    /// Draws one scan (range image and bird's-eye view, class colours) into a PNG.
+    Render(render::RenderArgs),
+    /// Trains the base model (weighted CE + Lovasz-softmax) into a run directory.
+    TrainBase(train::TrainBaseArgs),
+    /// Evaluates a run's latest checkpoint point-wise on a split (per-class IoU, mIoU).
+    Eval(eval::EvalArgs),
+}
+
+/// Runs the parsed command.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Synth(a) => synth::run(&a),
+        Command::Stats(a) => stats::run(&a),
+        Command::Render(a) => render::run(&a),
+        Command::TrainBase(a) => train::run(&a),
+        Command::Eval(a) => eval::run(&a),
+    }
+}

@@ -1,0 +1,127 @@
+//! `lidarseg-export train-base`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use lidarseg_export::train::base::{EpochRecord, TrainObserver, train_base};
+use lidarseg_export::train::config::TrainConfig;
+
+/// Arguments of `train-base`.
+#[derive(Debug, clap::Args)]
+pub struct TrainBaseArgs {
+    /// The training config.
+    #[arg(long, default_value = "configs/train/base.toml")]
+    config: PathBuf,
+    /// The dataset root (SemanticKITTI layout).
+    #[arg(long)]
+    data: PathBuf,
+    /// The run directory: config, statistics, checkpoints, metrics, final scores.
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Override the config's number of epochs.
+    #[arg(long)]
+    epochs: Option<usize>,
+}
+
+/// Progress bars for training and validation.
+pub struct Progress {
+    bar: ProgressBar,
+    epochs: usize,
+    loss: f64,
+    steps: usize,
+}
+
+impl Progress {
+    /// Progress of a run of `epochs` epochs.
+    pub fn new(epochs: usize) -> Self {
+        Self {
+            bar: ProgressBar::hidden(),
+            epochs,
+            loss: 0.0,
+            steps: 0,
+        }
+    }
+
+    fn restyle(&self, template: &str) {
+        if let Ok(style) = ProgressStyle::with_template(template) {
+            self.bar.set_style(style);
+        }
+    }
+}
+
+impl TrainObserver for Progress {
+    fn epoch_started(&mut self, epoch: usize, steps: usize) {
+        self.bar = ProgressBar::new(steps as u64);
+        self.restyle(&format!(
+            "epoch {}/{} {{bar:30}} {{pos}}/{{len}} steps {{per_sec}} eta {{eta}} {{msg}}",
+            epoch + 1,
+            self.epochs
+        ));
+        self.loss = 0.0;
+        self.steps = 0;
+    }
+
+    fn step(&mut self, _epoch: usize, _step: usize, loss: f32, lr: f64) {
+        self.loss += f64::from(loss);
+        self.steps += 1;
+        self.bar.set_message(format!(
+            "loss {:.4} (mean {:.4}) lr {lr:.2e}",
+            loss,
+            self.loss / self.steps as f64
+        ));
+        self.bar.inc(1);
+    }
+
+    fn epoch_finished(&mut self, record: &EpochRecord) {
+        self.bar.finish_and_clear();
+        let valid = record.valid.as_ref().map_or(String::new(), |s| {
+            format!(
+                ", valid mIoU_b {:.1} mIoU_n {:.1} mIoU {:.1}",
+                s.miou_base, s.miou_novel, s.miou
+            )
+        });
+        log::info!(
+            "epoch {} loss {:.4} lr {:.2e} {:.2} samples/s {:.0} s{valid}",
+            record.epoch,
+            record.loss,
+            record.lr,
+            record.samples_per_second,
+            record.seconds
+        );
+    }
+
+    fn eval_progress(&mut self, done: usize, frames: usize) {
+        if done == 0 {
+            self.bar = ProgressBar::new(frames as u64);
+            self.restyle("validate {bar:30} {pos}/{len} scans {per_sec} eta {eta}");
+        } else {
+            self.bar.inc(1);
+        }
+        if done == frames {
+            self.bar.finish_and_clear();
+        }
+    }
+}
+
+/// Runs `train-base`.
+pub fn run(args: &TrainBaseArgs) -> anyhow::Result<()> {
+    let mut config = TrainConfig::load(&args.config)?;
+    if let Some(epochs) = args.epochs {
+        anyhow::ensure!(epochs > 0, "--epochs must be at least 1");
+        config.optim.epochs = epochs;
+    }
+    let mut progress = Progress::new(config.optim.epochs);
+    let summary = train_base(&config, &args.data, &args.out, args.resume, &mut progress)
+        .with_context(|| format!("training into {}", args.out.display()))?;
+    println!("{}", summary.scores.to_markdown());
+    println!(
+        "run {}: {} epochs trained; final scores in eval.json and eval.md",
+        summary.run.display(),
+        summary.epochs_run
+    );
+    Ok(())
+}

@@ -1,0 +1,248 @@
+//! Batches of samples made in background threads, so the trainer never waits on disk or
+//! projection. Each epoch's order and every sample's augmentation derive from the seed, the
+//! epoch and the sample's position alone, so a run repeats exactly whatever the thread
+//! timing.
+
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+
+use rand::seq::SliceRandom;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use lidarseg_runtime::class_table::{ClassTable, TargetPolicy};
+use lidarseg_runtime::classes::DatasetClasses;
+use lidarseg_runtime::dataset::Frame;
+use lidarseg_runtime::projection::Normalization;
+use lidarseg_runtime::sensor::SensorConfig;
+
+use super::augment::AugmentConfig;
+use super::sample::{Crop, SampleBuilder, SampleError};
+
+/// Everything needed to make a sample, shared by the worker threads.
+#[derive(Debug, Clone)]
+pub struct SampleSource {
+    /// The sensor (image size, limits).
+    pub sensor: SensorConfig,
+    /// Input normalisation.
+    pub norm: Normalization,
+    /// Dataset classes.
+    pub classes: DatasetClasses,
+    /// The model's output channels.
+    pub table: ClassTable,
+    /// How labels become targets in this stage.
+    pub policy: TargetPolicy,
+}
+
+impl SampleSource {
+    /// A sample builder for this source.
+    pub fn builder(&self) -> SampleBuilder {
+        SampleBuilder::new(
+            &self.sensor,
+            self.norm,
+            &self.classes,
+            &self.table,
+            self.policy,
+        )
+    }
+}
+
+/// How an epoch is cut into batches.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoaderConfig {
+    /// Samples per batch (the last batch of an epoch may be smaller).
+    pub batch_size: usize,
+    /// Width of the random horizontal crop; `None` for the full image.
+    pub crop_width: Option<usize>,
+    /// Augmentations; `None` for none.
+    pub augment: Option<AugmentConfig>,
+    /// Shuffle the frames each epoch.
+    pub shuffle: bool,
+    /// Seed of the order and the augmentations.
+    pub seed: u64,
+    /// Background threads making batches.
+    pub workers: usize,
+    /// Batches each worker may have ready ahead of the trainer.
+    pub prefetch: usize,
+}
+
+/// Samples stacked along a leading batch axis.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Batch {
+    /// Inputs `[size, CHANNELS, height, width]`.
+    pub inputs: Vec<f32>,
+    /// Targets `[size, height, width]`.
+    pub targets: Vec<u8>,
+    /// Samples in the batch.
+    pub size: usize,
+    /// Rows.
+    pub height: usize,
+    /// Columns.
+    pub width: usize,
+    /// `(sequence, frame)` of each sample.
+    pub frames: Vec<(u32, u32)>,
+}
+
+/// A value drawn from the seed, the epoch and a position, independent of any other draw.
+fn stream_seed(seed: u64, epoch: u64, position: u64) -> u64 {
+    // SplitMix64 over the three, so neighbouring positions give unrelated streams.
+    let mut z = seed
+        ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ position.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The frame order of `epoch`: a permutation of `0..n` (identity without shuffling).
+pub fn epoch_order(n: usize, seed: u64, epoch: u64, shuffle: bool) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    if shuffle {
+        order.shuffle(&mut ChaCha8Rng::seed_from_u64(stream_seed(
+            seed,
+            epoch,
+            u64::MAX,
+        )));
+    }
+    order
+}
+
+fn make_batch(
+    builder: &mut SampleBuilder,
+    frames: &[Frame],
+    positions: &[usize],
+    order: &[usize],
+    epoch: u64,
+    config: &LoaderConfig,
+) -> Result<Batch, SampleError> {
+    let mut batch: Option<Batch> = None;
+    for &pos in positions {
+        let frame = &frames[order[pos]];
+        let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(config.seed, epoch, pos as u64));
+        let width = builder.projector().image().width;
+        let crop = config.crop_width.filter(|&c| c < width).map(|c| Crop {
+            start: rng.random_range(0..width),
+            width: c,
+        });
+        let sample = builder.build(frame, config.augment.as_ref().map(|a| (a, &mut rng)), crop)?;
+        let b = batch.get_or_insert_with(|| Batch {
+            inputs: Vec::with_capacity(sample.input.len() * positions.len()),
+            targets: Vec::with_capacity(sample.target.len() * positions.len()),
+            size: 0,
+            height: sample.height,
+            width: sample.width,
+            frames: Vec::with_capacity(positions.len()),
+        });
+        b.inputs.extend_from_slice(&sample.input);
+        b.targets.extend_from_slice(&sample.target);
+        b.size += 1;
+        b.frames.push((frame.sequence, frame.index));
+    }
+    Ok(batch.unwrap_or(Batch {
+        inputs: Vec::new(),
+        targets: Vec::new(),
+        size: 0,
+        height: 0,
+        width: 0,
+        frames: Vec::new(),
+    }))
+}
+
+/// The batches of one epoch, in order, made ahead by background workers.
+pub struct EpochBatches {
+    receivers: Vec<Receiver<Result<Batch, SampleError>>>,
+    workers: Vec<JoinHandle<()>>,
+    next: usize,
+    batches: usize,
+}
+
+impl EpochBatches {
+    /// Starts making the batches of `epoch` over `frames`.
+    pub fn start(
+        source: &SampleSource,
+        frames: Arc<[Frame]>,
+        epoch: u64,
+        config: &LoaderConfig,
+    ) -> Self {
+        let batch_size = config.batch_size.max(1);
+        let order: Arc<[usize]> =
+            epoch_order(frames.len(), config.seed, epoch, config.shuffle).into();
+        let batches = frames.len().div_ceil(batch_size);
+        let n_workers = config.workers.clamp(1, batches.max(1));
+        let mut receivers = Vec::with_capacity(n_workers);
+        let mut workers = Vec::with_capacity(n_workers);
+        for w in 0..n_workers {
+            let (tx, rx): (SyncSender<_>, _) = sync_channel(config.prefetch.max(1));
+            receivers.push(rx);
+            let (source, frames, order, config) = (
+                source.clone(),
+                frames.clone(),
+                order.clone(),
+                config.clone(),
+            );
+            workers.push(std::thread::spawn(move || {
+                let mut builder = source.builder();
+                for b in (w..batches).step_by(n_workers) {
+                    let positions: Vec<usize> =
+                        (b * batch_size..((b + 1) * batch_size).min(frames.len())).collect();
+                    let result =
+                        make_batch(&mut builder, &frames, &positions, &order, epoch, &config);
+                    let failed = result.is_err();
+                    // A closed channel means the trainer stopped early: nothing more to do.
+                    if tx.send(result).is_err() || failed {
+                        return;
+                    }
+                }
+            }));
+        }
+        Self {
+            receivers,
+            workers,
+            next: 0,
+            batches,
+        }
+    }
+
+    /// Batches in the epoch.
+    pub fn len(&self) -> usize {
+        self.batches
+    }
+
+    /// True for an epoch without frames.
+    pub fn is_empty(&self) -> bool {
+        self.batches == 0
+    }
+}
+
+impl Iterator for EpochBatches {
+    type Item = Result<Batch, SampleError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.next >= self.batches {
+            return None;
+        }
+        let rx = &self.receivers[self.next % self.receivers.len()];
+        self.next += 1;
+        match rx.recv() {
+            Ok(item) => {
+                if item.is_err() {
+                    self.next = self.batches;
+                }
+                Some(item)
+            }
+            // The worker stopped after sending an error that was already returned.
+            Err(_) => None,
+        }
+    }
+}
+
+impl Drop for EpochBatches {
+    fn drop(&mut self) {
+        self.receivers.clear();
+        for w in self.workers.drain(..) {
+            // A worker that panicked has nothing left to clean up.
+            let _ = w.join();
+        }
+    }
+}

@@ -1,0 +1,231 @@
+//! Point-wise confusion matrix and IoU over train ids, the semantic-kitti-api way: ground
+//! truth `ignore` points are left out; IoU_c = TP / (TP + FP + FN) over all points of the
+//! split.
+//!
+//! One deliberate difference from semantic-kitti-api: that tool also drops every point
+//! *predicted* as the ignore id. Our models predict "background", published as the ignore
+//! id, for anything they have no class for, so a base-class point predicted as background
+//! is a real miss and counts as a false negative here.
+
+use serde::{Deserialize, Serialize};
+
+use lidarseg_runtime::classes::{DatasetClasses, Role, TrainId};
+
+/// Counts of (ground truth, prediction) pairs over train ids.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ConfusionMatrix {
+    classes: usize,
+    ignore: TrainId,
+    counts: Vec<u64>,
+}
+
+impl ConfusionMatrix {
+    /// An empty matrix over `classes` train ids, `ignore` left out of the ground truth.
+    pub fn new(classes: usize, ignore: TrainId) -> Self {
+        Self {
+            classes,
+            ignore,
+            counts: vec![0; classes * classes],
+        }
+    }
+
+    /// Adds one scan's per-point ground truth and predictions (equal lengths; ids outside
+    /// the table are counted as the ignore id).
+    pub fn add(&mut self, truth: &[TrainId], predicted: &[TrainId]) {
+        let n = self.classes;
+        let clamp = |t: TrainId| {
+            if usize::from(t) < n {
+                usize::from(t)
+            } else {
+                usize::from(self.ignore)
+            }
+        };
+        for (&t, &p) in truth.iter().zip(predicted) {
+            if t == self.ignore {
+                continue;
+            }
+            self.counts[clamp(t) * n + clamp(p)] += 1;
+        }
+    }
+
+    /// Adds another matrix of the same shape.
+    pub fn merge(&mut self, other: &Self) {
+        for (a, b) in self.counts.iter_mut().zip(&other.counts) {
+            *a += b;
+        }
+    }
+
+    /// Points of ground truth `truth` predicted as `predicted`.
+    pub fn get(&self, truth: TrainId, predicted: TrainId) -> u64 {
+        self.counts[usize::from(truth) * self.classes + usize::from(predicted)]
+    }
+
+    /// Points counted.
+    pub fn total(&self) -> u64 {
+        self.counts.iter().sum()
+    }
+
+    /// IoU of train id `c`, `None` where the class is neither present nor predicted.
+    pub fn iou(&self, c: TrainId) -> Option<f64> {
+        let n = self.classes;
+        let c = usize::from(c);
+        let tp = self.counts[c * n + c];
+        let fn_: u64 = (0..n)
+            .filter(|&p| p != c)
+            .map(|p| self.counts[c * n + p])
+            .sum();
+        let fp: u64 = (0..n)
+            .filter(|&t| t != c)
+            .map(|t| self.counts[t * n + c])
+            .sum();
+        let union = tp + fp + fn_;
+        (union > 0).then(|| tp as f64 / union as f64)
+    }
+
+    /// Share of counted points predicted correctly.
+    pub fn accuracy(&self) -> f64 {
+        let n = self.classes;
+        let tp: u64 = (0..n).map(|c| self.counts[c * n + c]).sum();
+        tp as f64 / self.total().max(1) as f64
+    }
+}
+
+/// The scores the paper reports, in percent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scores {
+    /// Mean IoU over the base classes.
+    pub miou_base: f64,
+    /// Mean IoU over the novel classes.
+    pub miou_novel: f64,
+    /// Mean IoU over all classes.
+    pub miou: f64,
+    /// Point accuracy.
+    pub accuracy: f64,
+    /// Per class: train id, name, role, IoU (absent where neither present nor predicted).
+    pub classes: Vec<ClassScore>,
+    /// Points evaluated.
+    pub points: u64,
+}
+
+/// One class's IoU.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClassScore {
+    /// Train id.
+    pub id: TrainId,
+    /// Name.
+    pub name: String,
+    /// Base or novel.
+    pub role: Role,
+    /// IoU in percent.
+    pub iou: Option<f64>,
+}
+
+impl Scores {
+    /// The scores of `matrix` for the classes of `classes`. A mean is over the classes of
+    /// its group whose IoU is defined; an absent class counts 0 only if it was predicted.
+    pub fn of(matrix: &ConfusionMatrix, classes: &DatasetClasses) -> Self {
+        let per_class: Vec<ClassScore> = classes
+            .train
+            .iter()
+            .filter(|c| !c.ignore)
+            .map(|c| ClassScore {
+                id: c.id,
+                name: c.name.clone(),
+                role: classes.role(c.id),
+                iou: matrix.iou(c.id).map(|v| 100.0 * v),
+            })
+            .collect();
+        let mean = |keep: &dyn Fn(Role) -> bool| {
+            let v: Vec<f64> = per_class
+                .iter()
+                .filter(|c| keep(c.role))
+                .filter_map(|c| c.iou)
+                .collect();
+            if v.is_empty() {
+                0.0
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
+        Self {
+            miou_base: mean(&|r| r == Role::Base),
+            miou_novel: mean(&|r| r == Role::Novel),
+            miou: mean(&|_| true),
+            accuracy: 100.0 * matrix.accuracy(),
+            classes: per_class,
+            points: matrix.total(),
+        }
+    }
+
+    /// A Markdown table of per-class IoU followed by the three means.
+    pub fn to_markdown(&self) -> String {
+        let mut s = String::from("| class | role | IoU |\n|---|---|---:|\n");
+        for c in &self.classes {
+            let role = match c.role {
+                Role::Base => "base",
+                Role::Novel => "novel",
+                Role::Ignored => "ignored",
+            };
+            let iou = c.iou.map_or("-".to_string(), |v| format!("{v:.1}"));
+            s.push_str(&format!("| {} | {role} | {iou} |\n", c.name));
+        }
+        s.push_str(&format!(
+            "| **mIoU_b** | | **{:.1}** |\n| **mIoU_n** | | **{:.1}** |\n| **mIoU** | | **{:.1}** |\n",
+            self.miou_base, self.miou_novel, self.miou
+        ));
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_computed_iou() {
+        // truth:     1 1 1 2 2 0 3
+        // predicted: 1 1 2 2 0 1 3
+        // class 1: TP 2, FN 1 (pred 2), FP 0 (the GT-0 point is left out) -> 2/3
+        // class 2: TP 1, FN 1 (pred 0 = background miss), FP 1 -> 1/3
+        // class 3: 1/1
+        let mut m = ConfusionMatrix::new(4, 0);
+        m.add(&[1, 1, 1, 2, 2, 0, 3], &[1, 1, 2, 2, 0, 1, 3]);
+        assert_eq!(m.total(), 6);
+        assert!((m.iou(1).unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        assert!((m.iou(2).unwrap() - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(m.iou(3), Some(1.0));
+        assert!((m.accuracy() - 4.0 / 6.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn merge_equals_adding_both() {
+        let mut a = ConfusionMatrix::new(3, 0);
+        let mut b = ConfusionMatrix::new(3, 0);
+        let mut both = ConfusionMatrix::new(3, 0);
+        a.add(&[1, 2], &[1, 1]);
+        b.add(&[2, 2], &[2, 0]);
+        both.add(&[1, 2, 2, 2], &[1, 1, 2, 0]);
+        a.merge(&b);
+        assert_eq!(a, both);
+    }
+
+    #[test]
+    fn scores_split_base_and_novel() {
+        let classes = DatasetClasses::load(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../configs/semantic-kitti.toml"),
+        )
+        .unwrap();
+        let mut m = ConfusionMatrix::new(classes.num_train(), 0);
+        // Every base class perfect, car (novel) always missed, other novel classes absent.
+        let base: Vec<u8> = classes.base_ids();
+        m.add(&base, &base);
+        m.add(&[1, 1], &[0, 0]);
+        let s = Scores::of(&m, &classes);
+        assert_eq!(s.miou_base, 100.0);
+        assert_eq!(s.miou_novel, 0.0);
+        assert_eq!(s.classes.iter().filter(|c| c.iou.is_none()).count(), 3);
+        assert!((s.miou - 1500.0 / 16.0).abs() < 1e-9);
+        assert!(s.to_markdown().contains("| car | novel | 0.0 |"));
+    }
+}

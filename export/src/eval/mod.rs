@@ -1,0 +1,121 @@
+//! Evaluation: per-point predictions of a model over a split, through the same
+//! unprojection (and optional kNN) the runtime uses, into a point-wise confusion matrix.
+
+pub mod metrics;
+
+use lidarseg_runtime::class_table::{ClassTable, IGNORE_TARGET};
+use lidarseg_runtime::classes::TrainId;
+use lidarseg_runtime::dataset::Frame;
+use lidarseg_runtime::knn::KnnRefiner;
+use lidarseg_runtime::unprojection::unproject;
+
+use crate::dataset::sample::{SampleBuilder, SampleError};
+use metrics::ConfusionMatrix;
+
+/// Anything that labels every pixel of a normalised range image with an output channel.
+pub trait PixelClassifier {
+    /// Writes into `out` (one per pixel) the predicted channel of each pixel of `input`
+    /// (`[5, height, width]`).
+    fn classify(
+        &mut self,
+        input: &[f32],
+        height: usize,
+        width: usize,
+        out: &mut [u8],
+    ) -> Result<(), String>;
+}
+
+/// Why an evaluation stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// A frame could not be read.
+    #[error(transparent)]
+    Sample(#[from] SampleError),
+    /// The model failed on a frame.
+    #[error("{scan}: prediction failed: {reason}")]
+    Predict {
+        /// The frame's scan.
+        scan: std::path::PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// What an evaluation needs besides the model and the frames.
+#[derive(Debug, Clone, Copy)]
+pub struct Evaluator<'a> {
+    /// The model's output channels.
+    pub table: &'a ClassTable,
+    /// Train ids of the dataset.
+    pub num_train: usize,
+    /// The train id left out of the ground truth.
+    pub ignore: TrainId,
+    /// kNN refinement, as the runtime may apply it.
+    pub knn: Option<&'a KnnRefiner>,
+}
+
+impl Evaluator<'_> {
+    /// Evaluates `classifier` on `frames`: each scan is projected, classified per pixel, and
+    /// its points labelled by unprojection (refined by kNN if configured), then counted
+    /// against the ground truth. `on_frame` is called after each frame (for progress).
+    pub fn run(
+        &self,
+        classifier: &mut dyn PixelClassifier,
+        builder: &mut SampleBuilder,
+        frames: &[&Frame],
+        on_frame: &mut dyn FnMut(),
+    ) -> Result<ConfusionMatrix, EvalError> {
+        let channel_to_train = self.table.channel_to_train();
+        let mut matrix = ConfusionMatrix::new(self.num_train, self.ignore);
+        let mut truth: Vec<TrainId> = Vec::new();
+        let mut pixel_channels: Vec<u8> = Vec::new();
+        let mut point_channels: Vec<u8> = Vec::new();
+        let mut predicted: Vec<TrainId> = Vec::new();
+        for frame in frames {
+            let (_, gt) = builder.read(frame)?;
+            truth.clear();
+            truth.extend_from_slice(gt);
+            let projector = builder.project_read(frame)?;
+            let image = projector.image();
+            pixel_channels.resize(image.pixels(), 0);
+            classifier
+                .classify(
+                    projector.input(),
+                    image.height,
+                    image.width,
+                    &mut pixel_channels,
+                )
+                .map_err(|reason| EvalError::Predict {
+                    scan: frame.scan.clone(),
+                    reason,
+                })?;
+            // Votes run on channels, so "background" is a class like any other; skipped
+            // points get IGNORE_TARGET and are published as the ignore id.
+            point_channels.resize(truth.len(), IGNORE_TARGET);
+            match self.knn {
+                Some(knn) => knn.refine(
+                    projector,
+                    &pixel_channels,
+                    IGNORE_TARGET,
+                    &mut point_channels,
+                ),
+                None => unproject(
+                    projector,
+                    &pixel_channels,
+                    IGNORE_TARGET,
+                    &mut point_channels,
+                ),
+            }
+            predicted.clear();
+            predicted.extend(point_channels.iter().map(|&c| {
+                channel_to_train
+                    .get(usize::from(c))
+                    .copied()
+                    .unwrap_or(self.ignore)
+            }));
+            matrix.add(&truth, &predicted);
+            on_frame();
+        }
+        Ok(matrix)
+    }
+}

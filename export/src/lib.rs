@@ -1,0 +1,17 @@
+//! # lidarseg-export
+//!
+//! The offline half of lidarseg: synthetic SemanticKITTI data ([`synth`]), dataset statistics
+//! ([`stats`]) and pictures of scans ([`render`]); training samples ([`dataset`]), the
+//! SalsaNext network ([`model`]) and its losses ([`loss`]), base training ([`train`]),
+//! evaluation ([`eval`]) and the ONNX writer ([`onnx`]). The binary `lidarseg-export` is a
+//! thin command line over this library.
+
+pub mod dataset;
+pub mod eval;
+pub mod loss;
+pub mod model;
+pub mod onnx;
+pub mod render;
+pub mod stats;
+pub mod synth;
+pub mod train;

@@ -1,0 +1,199 @@
+//! A run directory: the config used, the data statistics, per-epoch checkpoints (model and
+//! optimiser state), the metrics log. Everything is written atomically, so an interrupted
+//! run leaves its last complete checkpoint to resume from.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device};
+use serde::{Deserialize, Serialize};
+
+use lidarseg_runtime::scanfile::write_atomic;
+
+use crate::model::{ModelConfig, SegmentationModel};
+
+/// Why a run directory could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// A file could not be read or written.
+    #[error("{path}: {reason}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// A record could not be decoded or does not fit the model.
+    #[error("{path}: not a checkpoint of this model: {reason}")]
+    Record {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+fn file_error(path: &Path, reason: impl ToString) -> CheckpointError {
+    CheckpointError::File {
+        path: path.to_path_buf(),
+        reason: reason.to_string(),
+    }
+}
+
+/// Where a run stands: written with each checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunState {
+    /// Epochs completed.
+    pub epochs_done: usize,
+    /// Optimiser steps taken.
+    pub steps: usize,
+    /// The checkpoint file of the model, relative to the run directory.
+    pub model: String,
+    /// The checkpoint file of the optimiser state, relative to the run directory.
+    pub optimizer: String,
+}
+
+/// Writes `value` as TOML to `path`, atomically.
+pub fn write_toml<T: Serialize>(path: &Path, value: &T) -> Result<(), CheckpointError> {
+    let text = toml::to_string_pretty(value).map_err(|e| file_error(path, e))?;
+    write_atomic(path, text.as_bytes()).map_err(|e| file_error(path, e))
+}
+
+/// Reads the TOML file at `path`.
+pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, CheckpointError> {
+    let text = std::fs::read_to_string(path).map_err(|e| file_error(path, e))?;
+    toml::from_str(&text).map_err(|e| file_error(path, e))
+}
+
+/// The files of a run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    root: PathBuf,
+}
+
+impl RunDir {
+    /// The run directory at `root` (created if missing).
+    pub fn create(root: &Path) -> Result<Self, CheckpointError> {
+        std::fs::create_dir_all(root.join("checkpoints")).map_err(|e| file_error(root, e))?;
+        Ok(Self {
+            root: root.to_path_buf(),
+        })
+    }
+
+    /// An existing run directory.
+    pub fn open(root: &Path) -> Result<Self, CheckpointError> {
+        if !root.join(Self::STATE).is_file() {
+            return Err(file_error(
+                &root.join(Self::STATE),
+                "no run state: not a run directory, or no epoch has finished yet",
+            ));
+        }
+        Ok(Self {
+            root: root.to_path_buf(),
+        })
+    }
+
+    /// The run's state file.
+    pub const STATE: &str = "state.toml";
+
+    /// The directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// `name` inside the run directory.
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.root.join(name)
+    }
+
+    /// True if a checkpoint has been written.
+    pub fn has_state(&self) -> bool {
+        self.path(Self::STATE).is_file()
+    }
+
+    /// The run's state.
+    pub fn state(&self) -> Result<RunState, CheckpointError> {
+        read_toml(&self.path(Self::STATE))
+    }
+
+    /// Writes the checkpoint of epoch `epochs_done` and then the state naming it.
+    pub fn save(
+        &self,
+        model: &SegmentationModel,
+        optim: &ModuleOptimizer,
+        epochs_done: usize,
+        steps: usize,
+    ) -> Result<RunState, CheckpointError> {
+        let model_file = format!("checkpoints/epoch-{epochs_done:04}.model.bpk");
+        let optim_file = format!("checkpoints/epoch-{epochs_done:04}.optim.bpk");
+        let path = self.path(&model_file);
+        let bytes = model
+            .clone()
+            .into_record()
+            .into_bytes()
+            .map_err(|e| file_error(&path, format!("{e:?}")))?;
+        write_atomic(&path, &bytes).map_err(|e| file_error(&path, e))?;
+        let path = self.path(&optim_file);
+        let bytes = optim
+            .into_bytes()
+            .map_err(|e| file_error(&path, format!("{e:?}")))?;
+        write_atomic(&path, &bytes).map_err(|e| file_error(&path, e))?;
+        let state = RunState {
+            epochs_done,
+            steps,
+            model: model_file,
+            optimizer: optim_file,
+        };
+        write_toml(&self.path(Self::STATE), &state)?;
+        Ok(state)
+    }
+}
+
+/// Loads model weights from the checkpoint file `path` into a fresh model of `config` with
+/// `classes` outputs per head in `heads`.
+pub fn load_model(
+    path: &Path,
+    config: &ModelConfig,
+    heads: &[usize],
+    device: &Device,
+) -> Result<SegmentationModel, CheckpointError> {
+    let record_error = |reason: String| CheckpointError::Record {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let (&first, rest) = heads
+        .split_first()
+        .ok_or_else(|| record_error("a model needs at least one head".to_string()))?;
+    let mut model =
+        SegmentationModel::new(config, first, device).map_err(|e| record_error(e.to_string()))?;
+    for &classes in rest {
+        let head = crate::model::Head::new(config.feature_channels(), classes, device)
+            .map_err(|e| record_error(e.to_string()))?;
+        model
+            .push_head(head)
+            .map_err(|e| record_error(e.to_string()))?;
+    }
+    let bytes = std::fs::read(path).map_err(|e| file_error(path, e))?;
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes))
+        .map_err(|e| record_error(format!("{e:?}")))?;
+    model
+        .try_load_record(record)
+        .map_err(|e| record_error(format!("{e:?}")))
+}
+
+/// Loads optimiser state from `path` into `optim`.
+pub fn load_optimizer(
+    path: &Path,
+    optim: ModuleOptimizer,
+) -> Result<ModuleOptimizer, CheckpointError> {
+    let bytes = std::fs::read(path).map_err(|e| file_error(path, e))?;
+    optim
+        .from_bytes(Bytes::from_bytes_vec(bytes))
+        .map_err(|e| CheckpointError::Record {
+            path: path.to_path_buf(),
+            reason: format!("{e:?}"),
+        })
+}

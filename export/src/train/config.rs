@@ -1,0 +1,205 @@
+//! The training configuration (`configs/train/*.toml`): data, model, optimiser, schedule,
+//! augmentation, loader and evaluation settings, all in one file that is copied into the run
+//! directory so a run can be repeated exactly.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use lidarseg_runtime::class_table::TargetPolicy;
+use lidarseg_runtime::config::{ConfigError, InvalidValue, read_toml};
+
+use crate::dataset::augment::AugmentConfig;
+use crate::model::ModelConfig;
+
+/// A whole training configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seed of initialisation, data order and augmentation.
+    pub seed: u64,
+    /// What data to train on and how to label it.
+    pub data: DataConfig,
+    /// The network.
+    pub model: ModelChoice,
+    /// Optimiser and schedule.
+    pub optim: OptimConfig,
+    /// Augmentations of training scans.
+    pub augment: AugmentConfig,
+    /// Background loading.
+    pub loader: LoaderSettings,
+    /// Validation during training.
+    pub eval: EvalSettings,
+}
+
+/// The data side of training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Dataset classes config, relative to the working directory.
+    pub classes: PathBuf,
+    /// Sensor config.
+    pub sensor: PathBuf,
+    /// How novel classes are labelled in the base stage.
+    pub novel_as: NovelAs,
+    /// Width of the random horizontal training crop (columns).
+    pub crop_width: usize,
+    /// Every how many training frames one is read to compute channel statistics.
+    pub stats_stride: usize,
+}
+
+/// The base stage's treatment of novel-class points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NovelAs {
+    /// As background, as the paper's text says.
+    Background,
+    /// Ignored, as the authors' later code does.
+    Ignore,
+}
+
+impl NovelAs {
+    /// The target policy of the base stage.
+    pub fn policy(self) -> TargetPolicy {
+        match self {
+            NovelAs::Background => TargetPolicy::BaseNovelAsBackground,
+            NovelAs::Ignore => TargetPolicy::BaseNovelIgnored,
+        }
+    }
+}
+
+/// The network: a named preset or a full model config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelChoice {
+    /// A preset name (`small`, `paper`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
+    /// A full model config instead of a preset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub custom: Option<ModelConfig>,
+}
+
+impl ModelChoice {
+    /// The model config chosen.
+    pub fn resolve(&self) -> Result<ModelConfig, InvalidValue> {
+        match (&self.preset, &self.custom) {
+            (Some(name), None) => ModelConfig::preset(name)
+                .map_err(|e| InvalidValue::new("model.preset", e.to_string())),
+            (None, Some(custom)) => {
+                custom
+                    .validate()
+                    .map_err(|e| InvalidValue::new("model.custom", e.to_string()))?;
+                Ok(custom.clone())
+            }
+            _ => Err(InvalidValue::new(
+                "model",
+                "give exactly one of `preset` and `[model.custom]`",
+            )),
+        }
+    }
+}
+
+/// SGD and its schedule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimConfig {
+    /// Learning rate at the end of warm-up.
+    pub lr: f64,
+    /// SGD momentum.
+    pub momentum: f64,
+    /// L2 weight decay.
+    pub weight_decay: f64,
+    /// Multiplicative learning-rate decay per epoch.
+    pub lr_decay: f64,
+    /// Steps of linear warm-up from 0 to `lr`.
+    pub warmup_steps: usize,
+    /// Samples per step.
+    pub batch_size: usize,
+    /// Passes over the training frames.
+    pub epochs: usize,
+}
+
+/// Background loading of batches.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoaderSettings {
+    /// Threads making batches.
+    pub workers: usize,
+    /// Batches each may have ready ahead.
+    pub prefetch: usize,
+}
+
+/// Validation during training.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalSettings {
+    /// Evaluate on the validation split every this many epochs (0: only at the end).
+    pub every_epochs: usize,
+    /// Use every this many validation frames during training (the final evaluation uses all).
+    pub frame_stride: usize,
+    /// Refine with kNN as the runtime does.
+    pub knn: bool,
+}
+
+impl TrainConfig {
+    /// Reads and validates the config at `path`.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let config: Self = read_toml(path)?;
+        config.validate().map_err(|e| e.in_file(path))?;
+        Ok(config)
+    }
+
+    /// Checks every value the types alone cannot.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        self.model.resolve()?;
+        self.augment.validate()?;
+        let o = &self.optim;
+        let positive = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(InvalidValue::new(
+                    key,
+                    format!("{v} must be a positive number"),
+                ))
+            }
+        };
+        positive("optim.lr", o.lr)?;
+        positive("optim.lr_decay", o.lr_decay)?;
+        for (key, v) in [
+            ("optim.momentum", o.momentum),
+            ("optim.weight_decay", o.weight_decay),
+        ] {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return Err(InvalidValue::new(key, format!("{v} must lie in [0, 1)")));
+            }
+        }
+        for (key, v) in [
+            ("optim.batch_size", o.batch_size),
+            ("optim.epochs", o.epochs),
+            ("data.crop_width", self.data.crop_width),
+            ("data.stats_stride", self.data.stats_stride),
+            ("loader.workers", self.loader.workers),
+            ("loader.prefetch", self.loader.prefetch),
+            ("eval.frame_stride", self.eval.frame_stride),
+        ] {
+            if v == 0 {
+                return Err(InvalidValue::new(key, "must be at least 1"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The learning rate of step `step` (0-based) in epoch `epoch` (0-based): linear warm-up
+    /// over the first `warmup_steps` steps, then `lr * lr_decay^epoch`.
+    pub fn learning_rate(&self, epoch: usize, step: usize) -> f64 {
+        let o = &self.optim;
+        let decayed = o.lr * o.lr_decay.powi(epoch as i32);
+        if step < o.warmup_steps {
+            decayed * (step + 1) as f64 / o.warmup_steps as f64
+        } else {
+            decayed
+        }
+    }
+}

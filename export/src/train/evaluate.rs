@@ -1,0 +1,62 @@
+//! Evaluation of a finished (or interrupted) run's latest checkpoint on any split, the way
+//! the runtime labels points: projection, per-pixel argmax, unprojection, optional kNN.
+
+use std::path::Path;
+
+use lidarseg_runtime::class_table::ClassTable;
+use lidarseg_runtime::classes::SplitName;
+use lidarseg_runtime::dataset::Frame;
+use lidarseg_runtime::knn::{KnnConfig, KnnRefiner};
+
+use super::base::{DataStats, TrainError, TrainObserver, prepare, present_frames, score};
+use super::checkpoint::{RunDir, load_model, read_toml};
+use super::config::TrainConfig;
+use super::device::inference_device;
+use crate::dataset::loader::SampleSource;
+use crate::eval::Evaluator;
+use crate::eval::metrics::Scores;
+
+/// Scores the latest checkpoint of the run at `run` on `split` of the dataset at `data`.
+pub fn evaluate_run(
+    run: &Path,
+    data: &Path,
+    split: SplitName,
+    knn: bool,
+    observer: &mut dyn TrainObserver,
+) -> Result<Scores, TrainError> {
+    let dir = RunDir::open(run)?;
+    let config: TrainConfig = read_toml(&dir.path("config.toml"))?;
+    let stats: DataStats = read_toml(&dir.path("data_stats.toml"))?;
+    let table: ClassTable = read_toml(&dir.path("classes.toml"))?;
+    let prepared = prepare(&config, data)?;
+    let state = dir.state()?;
+    let model = load_model(
+        &dir.path(&state.model),
+        &prepared.model,
+        &[table.len()],
+        &inference_device(),
+    )?;
+    let frames: Vec<&Frame> = present_frames(&prepared, split, data)?;
+    let refiner = if knn {
+        Some(
+            KnnRefiner::new(KnnConfig::default())
+                .map_err(|e| TrainError::Mismatch(e.to_string()))?,
+        )
+    } else {
+        None
+    };
+    let evaluator = Evaluator {
+        table: &table,
+        num_train: prepared.classes.num_train(),
+        ignore: prepared.classes.ignore_id(),
+        knn: refiner.as_ref(),
+    };
+    let source = SampleSource {
+        sensor: prepared.sensor.clone(),
+        norm: stats.normalization,
+        classes: prepared.classes.clone(),
+        table: table.clone(),
+        policy: config.data.novel_as.policy(),
+    };
+    score(&model, &source, &evaluator, &frames, 1, observer)
+}

@@ -1,0 +1,144 @@
+//! One ONNX network as a tract plan with a fixed input shape, built once, with the state
+//! that is reused from run to run.
+
+use std::sync::Arc;
+
+use tract_linalg::multithread::Executor;
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::runtime::RunOptions;
+
+/// Why a network could not be loaded or run.
+#[derive(Debug, thiserror::Error)]
+pub enum NetworkError {
+    /// tract could not read, type or optimise the model.
+    #[error("{file}: not a loadable ONNX model for input shape {input_shape:?}: {reason}")]
+    Load {
+        /// The ONNX file.
+        file: String,
+        /// The input shape it was loaded for.
+        input_shape: Vec<usize>,
+        /// tract's explanation.
+        reason: String,
+    },
+    /// The model does not have exactly one input and one output.
+    #[error("{file}: has {inputs} inputs and {outputs} outputs, expected one of each")]
+    Arity {
+        /// The ONNX file.
+        file: String,
+        /// Inputs found.
+        inputs: usize,
+        /// Outputs found.
+        outputs: usize,
+    },
+    /// The output shape is not fully known after loading.
+    #[error("{file}: output shape {shape} is not a fixed shape")]
+    SymbolicOutput {
+        /// The ONNX file.
+        file: String,
+        /// The shape tract inferred.
+        shape: String,
+    },
+    /// A run failed.
+    #[error("{file}: inference failed: {reason}")]
+    Run {
+        /// The ONNX file.
+        file: String,
+        /// tract's explanation.
+        reason: String,
+    },
+}
+
+/// A loaded network: the optimised plan and its reusable run state.
+#[derive(Debug)]
+pub struct Network {
+    file: String,
+    input_shape: Vec<usize>,
+    output_shape: Vec<usize>,
+    state: TypedSimpleState,
+}
+
+impl Network {
+    /// Loads the ONNX model in `bytes` (named `file` in errors) for a fixed `input_shape`,
+    /// optimised, to run on `threads` threads (1 = the calling thread only).
+    pub fn from_bytes(
+        file: &str,
+        bytes: &[u8],
+        input_shape: &[usize],
+        threads: usize,
+    ) -> Result<Self, NetworkError> {
+        let load = |reason: String| NetworkError::Load {
+            file: file.to_string(),
+            input_shape: input_shape.to_vec(),
+            reason,
+        };
+        let mut model = tract_onnx::onnx()
+            .model_for_read(&mut &bytes[..])
+            .map_err(|e| load(format!("{e:#}")))?;
+        let (inputs, outputs) = (model.inputs.len(), model.outputs.len());
+        if inputs != 1 || outputs != 1 {
+            return Err(NetworkError::Arity {
+                file: file.to_string(),
+                inputs,
+                outputs,
+            });
+        }
+        model
+            .set_input_fact(0, f32::fact(input_shape).into())
+            .map_err(|e| load(format!("{e:#}")))?;
+        let typed = model.into_optimized().map_err(|e| load(format!("{e:#}")))?;
+        let fact = typed
+            .output_fact(0)
+            .map_err(|e| load(format!("{e:#}")))?
+            .clone();
+        let output_shape = fact
+            .shape
+            .as_concrete()
+            .map(<[usize]>::to_vec)
+            .ok_or_else(|| NetworkError::SymbolicOutput {
+                file: file.to_string(),
+                shape: format!("{:?}", fact.shape),
+            })?;
+        let options = RunOptions {
+            executor: (threads > 1).then(|| Executor::multithread(threads)),
+            ..RunOptions::default()
+        };
+        let plan: Arc<TypedRunnableModel> = typed
+            .into_runnable_with_options(&options)
+            .map_err(|e| load(format!("{e:#}")))?;
+        let state = plan.spawn().map_err(|e| load(format!("{e:#}")))?;
+        Ok(Self {
+            file: file.to_string(),
+            input_shape: input_shape.to_vec(),
+            output_shape,
+            state,
+        })
+    }
+
+    /// The file the network was loaded from.
+    pub fn file(&self) -> &str {
+        &self.file
+    }
+
+    /// The fixed input shape.
+    pub fn input_shape(&self) -> &[usize] {
+        &self.input_shape
+    }
+
+    /// The output shape.
+    pub fn output_shape(&self) -> &[usize] {
+        &self.output_shape
+    }
+
+    /// Runs the network on `input` (of the input shape) and returns its output.
+    pub fn run(&mut self, input: TValue) -> Result<TValue, NetworkError> {
+        let run = |e: TractError| NetworkError::Run {
+            file: self.file.clone(),
+            reason: format!("{e:#}"),
+        };
+        let mut outputs = self.state.run(tvec![input]).map_err(run)?;
+        outputs.pop().ok_or_else(|| NetworkError::Run {
+            file: self.file.clone(),
+            reason: "the model produced no output".to_string(),
+        })
+    }
+}

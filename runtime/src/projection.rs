@@ -1,0 +1,531 @@
+//! Spherical range projection of a scan into the network's input image.
+//!
+//! For a point p = (x, y, z) with range r = |p|: yaw = -atan2(y, x), pitch = asin(z / r),
+//! u = floor(0.5 (yaw / pi + 1) W), v = floor((1 - (pitch - fov_down) / fov) H), both clamped
+//! into the image. Of the points that fall on one pixel the closest wins (the first of equal
+//! ranges). Every projected point keeps its pixel, so labels can be read back per point.
+//! Points with a non-finite coordinate or remission, zero range, or a pitch outside the
+//! vertical field of view are skipped and counted.
+//!
+//! The projector owns every buffer, sized once from the sensor's `max_points` and image
+//! size; projecting a scan allocates nothing.
+
+use serde::{Deserialize, Serialize};
+
+use crate::point::Point;
+use crate::sensor::{ImageSize, SensorConfig};
+
+/// Marks an empty pixel in [`RangeProjector::pixel_point`] and a skipped point in
+/// [`RangeProjector::point_pixel`].
+pub const EMPTY: u32 = u32::MAX;
+
+/// Number of input channels.
+pub const CHANNELS: usize = 5;
+
+/// The input channels, in tensor order.
+pub const CHANNEL_NAMES: [&str; CHANNELS] = ["range", "x", "y", "z", "remission"];
+
+/// Per-channel normalisation `(c - mean) / std`, in the order of [`CHANNEL_NAMES`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Normalization {
+    /// Channel means.
+    pub means: [f32; CHANNELS],
+    /// Channel standard deviations (all positive).
+    pub stds: [f32; CHANNELS],
+}
+
+impl Normalization {
+    /// Leaves every channel as it is.
+    pub const fn identity() -> Self {
+        Self {
+            means: [0.0; CHANNELS],
+            stds: [1.0; CHANNELS],
+        }
+    }
+
+    /// The statistics of the real SemanticKITTI training set (RangeNet++/SalsaNext configs).
+    pub const fn semantic_kitti() -> Self {
+        Self {
+            means: [12.12, 10.88, 0.23, -1.04, 0.21],
+            stds: [12.32, 11.47, 6.91, 0.86, 0.16],
+        }
+    }
+
+    /// Checks that every mean is finite and every std positive and finite.
+    pub fn validate(&self) -> Result<(), crate::config::InvalidValue> {
+        for c in 0..CHANNELS {
+            if !self.means[c].is_finite() {
+                return Err(crate::config::InvalidValue::new(
+                    format!("means[{c}]"),
+                    format!("{} is not finite", self.means[c]),
+                ));
+            }
+            if !(self.stds[c].is_finite() && self.stds[c] > 0.0) {
+                return Err(crate::config::InvalidValue::new(
+                    format!("stds[{c}]"),
+                    format!("{} must be a positive number", self.stds[c]),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The geometry of the projection, derived from a sensor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProjectionParams {
+    /// Image size.
+    pub image: ImageSize,
+    /// Upper edge of the field of view, radians.
+    pub fov_up: f32,
+    /// Lower edge of the field of view, radians.
+    pub fov_down: f32,
+    /// Raw remission is divided by this.
+    pub remission_scale: f32,
+}
+
+impl ProjectionParams {
+    /// The projection of `sensor`.
+    pub fn of(sensor: &SensorConfig) -> Self {
+        Self {
+            image: sensor.image,
+            fov_up: sensor.fov_up_deg.to_radians(),
+            fov_down: sensor.fov_down_deg.to_radians(),
+            remission_scale: sensor.remission_scale,
+        }
+    }
+
+    /// The column of a point with these coordinates, clamped into the image.
+    pub fn column(&self, x: f32, y: f32) -> usize {
+        let yaw = -y.atan2(x);
+        let u = (0.5 * (yaw / std::f32::consts::PI + 1.0) * self.image.width as f32).floor();
+        (u.max(0.0) as usize).min(self.image.width - 1)
+    }
+
+    /// The row of a point at `pitch` radians, clamped into the image.
+    pub fn row(&self, pitch: f32) -> usize {
+        let fov = self.fov_up - self.fov_down;
+        let v = ((1.0 - (pitch - self.fov_down) / fov) * self.image.height as f32).floor();
+        (v.max(0.0) as usize).min(self.image.height - 1)
+    }
+
+    /// Where `p` projects: its pixel index `v * W + u` and range, or why it is skipped.
+    pub fn locate(&self, p: &Point) -> Result<(usize, f32), Skip> {
+        if !(p.is_finite() && p.remission.is_finite()) {
+            return Err(Skip::NonFinite);
+        }
+        let r = p.range();
+        if !r.is_finite() {
+            return Err(Skip::NonFinite);
+        }
+        if r <= 0.0 {
+            return Err(Skip::ZeroRange);
+        }
+        let pitch = (p.z / r).clamp(-1.0, 1.0).asin();
+        if pitch < self.fov_down || pitch > self.fov_up {
+            return Err(Skip::OutsideFov);
+        }
+        Ok((
+            self.row(pitch) * self.image.width + self.column(p.x, p.y),
+            r,
+        ))
+    }
+}
+
+/// Why a point was not projected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Skip {
+    /// A coordinate or the remission is NaN or infinite.
+    NonFinite,
+    /// The point sits on the sensor origin.
+    ZeroRange,
+    /// Its pitch lies outside the sensor's vertical field of view.
+    OutsideFov,
+}
+
+/// What happened to the points of one scan.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ProjectionStats {
+    /// Points in the scan.
+    pub points: usize,
+    /// Points that won their pixel (= filled pixels).
+    pub visible: usize,
+    /// Points that fell on a pixel held by a closer point.
+    pub occluded: usize,
+    /// Points skipped for a non-finite value.
+    pub non_finite: usize,
+    /// Points skipped for zero range.
+    pub zero_range: usize,
+    /// Points skipped for lying outside the vertical field of view.
+    pub outside_fov: usize,
+}
+
+impl ProjectionStats {
+    /// Points that were not projected at all.
+    pub fn skipped(&self) -> usize {
+        self.non_finite + self.zero_range + self.outside_fov
+    }
+}
+
+/// Why a scan could not be projected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ProjectionError {
+    /// The scan has more points than the buffers were sized for.
+    #[error("scan has {points} points, more than the sensor's maximum of {max}")]
+    TooManyPoints {
+        /// Points in the scan.
+        points: usize,
+        /// The sensor's `max_points`.
+        max: usize,
+    },
+}
+
+/// Projects scans into range images, reusing its buffers from scan to scan.
+#[derive(Debug, Clone)]
+pub struct RangeProjector {
+    params: ProjectionParams,
+    norm: Normalization,
+    max_points: usize,
+    points: usize,
+    pixel_point: Vec<u32>,
+    pixel_range: Vec<f32>,
+    point_pixel: Vec<u32>,
+    point_range: Vec<f32>,
+    input: Vec<f32>,
+}
+
+impl RangeProjector {
+    /// A projector for `sensor`'s image that normalises its input with `norm`.
+    pub fn new(sensor: &SensorConfig, norm: Normalization) -> Self {
+        let params = ProjectionParams::of(sensor);
+        let pixels = params.image.pixels();
+        Self {
+            params,
+            norm,
+            max_points: sensor.max_points,
+            points: 0,
+            pixel_point: vec![EMPTY; pixels],
+            pixel_range: vec![0.0; pixels],
+            point_pixel: vec![EMPTY; sensor.max_points],
+            point_range: vec![0.0; sensor.max_points],
+            input: vec![0.0; CHANNELS * pixels],
+        }
+    }
+
+    /// The projection geometry.
+    pub fn params(&self) -> &ProjectionParams {
+        &self.params
+    }
+
+    /// The image size.
+    pub fn image(&self) -> ImageSize {
+        self.params.image
+    }
+
+    /// The normalisation applied to the input.
+    pub fn normalization(&self) -> &Normalization {
+        &self.norm
+    }
+
+    /// Projects `points`, replacing the previous scan's images.
+    pub fn project(&mut self, points: &[Point]) -> Result<ProjectionStats, ProjectionError> {
+        if points.len() > self.max_points {
+            return Err(ProjectionError::TooManyPoints {
+                points: points.len(),
+                max: self.max_points,
+            });
+        }
+        self.points = points.len();
+        self.pixel_point.fill(EMPTY);
+        self.pixel_range.fill(0.0);
+        let mut stats = ProjectionStats {
+            points: points.len(),
+            ..ProjectionStats::default()
+        };
+        for (i, p) in points.iter().enumerate() {
+            match self.params.locate(p) {
+                Ok((pixel, r)) => {
+                    self.point_pixel[i] = pixel as u32;
+                    self.point_range[i] = r;
+                    let held = self.pixel_point[pixel];
+                    if held == EMPTY {
+                        stats.visible += 1;
+                        self.pixel_point[pixel] = i as u32;
+                        self.pixel_range[pixel] = r;
+                    } else {
+                        stats.occluded += 1;
+                        if r < self.pixel_range[pixel] {
+                            self.pixel_point[pixel] = i as u32;
+                            self.pixel_range[pixel] = r;
+                        }
+                    }
+                }
+                Err(skip) => {
+                    self.point_pixel[i] = EMPTY;
+                    self.point_range[i] = 0.0;
+                    match skip {
+                        Skip::NonFinite => stats.non_finite += 1,
+                        Skip::ZeroRange => stats.zero_range += 1,
+                        Skip::OutsideFov => stats.outside_fov += 1,
+                    }
+                }
+            }
+        }
+        self.fill_input(points);
+        Ok(stats)
+    }
+
+    fn fill_input(&mut self, points: &[Point]) {
+        let pixels = self.params.image.pixels();
+        let (means, stds) = (self.norm.means, self.norm.stds);
+        let inv_scale = 1.0 / self.params.remission_scale;
+        let (range_ch, rest) = self.input.split_at_mut(pixels);
+        let (x_ch, rest) = rest.split_at_mut(pixels);
+        let (y_ch, rest) = rest.split_at_mut(pixels);
+        let (z_ch, rem_ch) = rest.split_at_mut(pixels);
+        for pixel in 0..pixels {
+            let idx = self.pixel_point[pixel];
+            if idx == EMPTY {
+                range_ch[pixel] = 0.0;
+                x_ch[pixel] = 0.0;
+                y_ch[pixel] = 0.0;
+                z_ch[pixel] = 0.0;
+                rem_ch[pixel] = 0.0;
+            } else {
+                let p = &points[idx as usize];
+                range_ch[pixel] = (self.pixel_range[pixel] - means[0]) / stds[0];
+                x_ch[pixel] = (p.x - means[1]) / stds[1];
+                y_ch[pixel] = (p.y - means[2]) / stds[2];
+                z_ch[pixel] = (p.z - means[3]) / stds[3];
+                rem_ch[pixel] = (p.remission * inv_scale - means[4]) / stds[4];
+            }
+        }
+    }
+
+    /// Points in the last scan.
+    pub fn num_points(&self) -> usize {
+        self.points
+    }
+
+    /// Per pixel `v * W + u`: the index of the point it shows, or [`EMPTY`].
+    pub fn pixel_point(&self) -> &[u32] {
+        &self.pixel_point
+    }
+
+    /// Per pixel: the range of the point it shows, 0 where empty.
+    pub fn range_image(&self) -> &[f32] {
+        &self.pixel_range
+    }
+
+    /// Per point of the last scan: its pixel, or [`EMPTY`] if it was skipped.
+    pub fn point_pixel(&self) -> &[u32] {
+        &self.point_pixel[..self.points]
+    }
+
+    /// Per point of the last scan: its range, 0 if it was skipped.
+    pub fn point_range(&self) -> &[f32] {
+        &self.point_range[..self.points]
+    }
+
+    /// The normalised input `[CHANNELS, H, W]`, zero at empty pixels.
+    pub fn input(&self) -> &[f32] {
+        &self.input
+    }
+
+    /// Writes per pixel the value of the point it shows, `empty` where it shows none; the
+    /// label image for training is `pixel_values(point_labels, ignore, out)`.
+    pub fn pixel_values<T: Copy>(&self, per_point: &[T], empty: T, out: &mut [T]) {
+        for (o, &idx) in out.iter_mut().zip(&self.pixel_point) {
+            *o = if idx == EMPTY {
+                empty
+            } else {
+                per_point[idx as usize]
+            };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn sensor(height: usize, width: usize, max_points: usize) -> SensorConfig {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sensors/hdl64.toml");
+        let mut s = SensorConfig::load(&path).unwrap();
+        s.image = ImageSize { height, width };
+        s.max_points = max_points;
+        s
+    }
+
+    fn at(deg_yaw: f32, deg_pitch: f32, r: f32) -> Point {
+        // yaw as the projection defines it: -atan2(y, x).
+        let (yaw, pitch) = (deg_yaw.to_radians(), deg_pitch.to_radians());
+        Point::new(
+            r * pitch.cos() * yaw.cos(),
+            -r * pitch.cos() * yaw.sin(),
+            r * pitch.sin(),
+            0.5,
+        )
+    }
+
+    fn uv(proj: &RangeProjector, i: usize) -> (usize, usize) {
+        let p = proj.point_pixel()[i] as usize;
+        let w = proj.image().width;
+        (p % w, p / w)
+    }
+
+    #[test]
+    fn hand_computed_pixels() {
+        let mut proj = RangeProjector::new(&sensor(64, 2048, 100), Normalization::identity());
+        let points = [
+            Point::new(10.0, 0.0, 0.0, 0.1), // ahead: u = 1024, v = floor((1 - 25/28) 64) = 6
+            Point::new(0.0, 10.0, 0.0, 0.1), // left: yaw = -pi/2, u = 512
+            Point::new(0.0, -10.0, 0.0, 0.1), // right: yaw = pi/2, u = 1536
+            Point::new(-10.0, 1e-3, 0.0, 0.1), // behind, just left of the seam: u = 0
+            Point::new(-10.0, -1e-3, 0.0, 0.1), // behind, just right of the seam: u = 2047
+            Point::new(-10.0, -0.0, 0.0, 0.1), // on the seam: yaw = pi, u = 2048 clamped
+            at(0.0, 2.99, 10.0),             // top edge: v = floor(0.0229) = 0
+            at(0.0, -24.99, 10.0),           // bottom edge: v = floor(63.977) = 63
+            at(0.0, -11.0, 10.0),            // v = floor((1 - 14/28) 64) = 32
+        ];
+        let stats = proj.project(&points).unwrap();
+        assert_eq!(stats.skipped(), 0);
+        assert_eq!(uv(&proj, 0), (1024, 6));
+        assert_eq!(uv(&proj, 1), (512, 6));
+        assert_eq!(uv(&proj, 2), (1536, 6));
+        assert_eq!(uv(&proj, 3), (0, 6));
+        assert_eq!(uv(&proj, 4), (2047, 6));
+        assert_eq!(uv(&proj, 5), (2047, 6));
+        assert_eq!(uv(&proj, 6), (1024, 0));
+        assert_eq!(uv(&proj, 7), (1024, 63));
+        assert_eq!(uv(&proj, 8), (1024, 32));
+    }
+
+    #[test]
+    fn closer_point_wins_its_pixel_in_either_order() {
+        let mut proj = RangeProjector::new(&sensor(64, 2048, 10), Normalization::identity());
+        for points in [
+            [
+                Point::new(20.0, 0.0, 0.0, 0.9),
+                Point::new(10.0, 0.0, 0.0, 0.1),
+            ],
+            [
+                Point::new(10.0, 0.0, 0.0, 0.1),
+                Point::new(20.0, 0.0, 0.0, 0.9),
+            ],
+        ] {
+            let stats = proj.project(&points).unwrap();
+            assert_eq!((stats.visible, stats.occluded), (1, 1));
+            let pixel = proj.point_pixel()[0] as usize;
+            assert_eq!(
+                proj.point_pixel()[1] as usize,
+                pixel,
+                "both keep their pixel"
+            );
+            let winner = proj.pixel_point()[pixel] as usize;
+            assert_eq!(points[winner].x, 10.0);
+            assert_eq!(proj.range_image()[pixel], 10.0);
+            let pixels = proj.image().pixels();
+            assert_eq!(proj.input()[pixel], 10.0);
+            assert_eq!(
+                proj.input()[4 * pixels + pixel],
+                0.1,
+                "remission of the winner"
+            );
+        }
+    }
+
+    #[test]
+    fn input_is_normalised_and_zero_where_empty() {
+        let mut s = sensor(64, 2048, 10);
+        s.remission_scale = 255.0;
+        let norm = Normalization::semantic_kitti();
+        let mut proj = RangeProjector::new(&s, norm);
+        proj.project(&[Point::new(3.0, 4.0, 0.0, 127.5)]).unwrap();
+        let pixel = proj.point_pixel()[0] as usize;
+        let pixels = proj.image().pixels();
+        let ch = |c: usize| proj.input()[c * pixels + pixel];
+        assert!((ch(0) - (5.0 - 12.12) / 12.32).abs() < 1e-6);
+        assert!((ch(1) - (3.0 - 10.88) / 11.47).abs() < 1e-6);
+        assert!((ch(2) - (4.0 - 0.23) / 6.91).abs() < 1e-6);
+        assert!((ch(3) - (0.0 + 1.04) / 0.86).abs() < 1e-6);
+        assert!((ch(4) - (0.5 - 0.21) / 0.16).abs() < 1e-6);
+        let filled = proj.input().iter().filter(|v| **v != 0.0).count();
+        assert_eq!(filled, 5);
+    }
+
+    #[test]
+    fn too_many_points_is_an_error() {
+        let mut proj = RangeProjector::new(&sensor(64, 2048, 2), Normalization::identity());
+        let err = proj
+            .project(&[Point::new(1.0, 0.0, 0.0, 0.0); 3])
+            .unwrap_err();
+        assert_eq!(err, ProjectionError::TooManyPoints { points: 3, max: 2 });
+    }
+
+    fn finite_point() -> impl Strategy<Value = Point> {
+        (-80.0f32..80.0, -80.0f32..80.0, -10.0f32..3.0, 0.0f32..1.0)
+            .prop_map(|(x, y, z, r)| Point::new(x, y, z, r))
+    }
+
+    fn any_point() -> impl Strategy<Value = Point> {
+        let special = prop_oneof![
+            Just(f32::NAN),
+            Just(f32::INFINITY),
+            Just(f32::NEG_INFINITY),
+            Just(0.0f32),
+            Just(f32::MAX),
+            -100.0f32..100.0
+        ];
+        (special.clone(), special.clone(), special.clone(), special)
+            .prop_map(|(x, y, z, r)| Point::new(x, y, z, r))
+    }
+
+    proptest! {
+        #[test]
+        fn every_projected_point_lands_inside_the_image(
+            points in prop::collection::vec(finite_point(), 0..400),
+            h in 1usize..80, w in 1usize..600,
+        ) {
+            let mut proj = RangeProjector::new(&sensor(h, w, 400), Normalization::identity());
+            let stats = proj.project(&points).unwrap();
+            prop_assert_eq!(stats.visible + stats.occluded + stats.skipped(), points.len());
+            let filled = proj.pixel_point().iter().filter(|&&p| p != EMPTY).count();
+            prop_assert_eq!(filled, stats.visible);
+            for (i, &pixel) in proj.point_pixel().iter().enumerate() {
+                if pixel != EMPTY {
+                    prop_assert!((pixel as usize) < h * w);
+                    // The pixel's winner is never farther than this point.
+                    let winner = proj.pixel_point()[pixel as usize] as usize;
+                    prop_assert!(proj.point_range()[winner] <= proj.point_range()[i]);
+                } else {
+                    let p = points[i];
+                    let pitch = (p.z / p.range()).asin();
+                    prop_assert!(p.range() == 0.0 || pitch < proj.params().fov_down || pitch > proj.params().fov_up);
+                }
+            }
+        }
+
+        #[test]
+        fn bad_points_never_panic_and_are_counted_exactly(
+            points in prop::collection::vec(any_point(), 0..300),
+        ) {
+            let mut proj = RangeProjector::new(&sensor(64, 512, 300), Normalization::identity());
+            let stats = proj.project(&points).unwrap();
+            let non_finite = points.iter().filter(|p| {
+                !(p.is_finite() && p.remission.is_finite() && p.range().is_finite())
+            }).count();
+            let zero = points.iter().filter(|p| {
+                p.is_finite() && p.remission.is_finite() && p.range() == 0.0
+            }).count();
+            prop_assert_eq!(stats.non_finite, non_finite);
+            prop_assert_eq!(stats.zero_range, zero);
+            prop_assert_eq!(stats.points, points.len());
+            prop_assert_eq!(stats.visible + stats.occluded + stats.skipped(), points.len());
+            prop_assert!(proj.input().iter().all(|v| v.is_finite()));
+        }
+    }
+}
