@@ -117,6 +117,30 @@ pub struct Prepared {
     pub dataset: Dataset,
 }
 
+impl Prepared {
+    /// An evaluator of models with output channels `table` on this dataset's classes.
+    pub fn evaluator<'a>(
+        &'a self,
+        table: &'a ClassTable,
+        knn: Option<&'a KnnRefiner>,
+    ) -> Evaluator<'a> {
+        Evaluator {
+            table,
+            num_train: self.classes.num_train(),
+            ignore: self.classes.ignore_id(),
+            knn,
+        }
+    }
+}
+
+/// The reference kNN refinement when `enabled`.
+pub fn knn_refiner(enabled: bool) -> Result<Option<KnnRefiner>, TrainError> {
+    enabled
+        .then(|| KnnRefiner::new(KnnConfig::default()))
+        .transpose()
+        .map_err(|e| TrainError::Mismatch(e.to_string()))
+}
+
 /// Loads what `config` names and checks it fits together.
 pub fn prepare(config: &TrainConfig, data: &Path) -> Result<Prepared, TrainError> {
     let classes = DatasetClasses::load(&config.data.classes)?;
@@ -272,20 +296,8 @@ pub fn train_base(
     };
     let frames: Arc<[Frame]> = train_frames.iter().map(|f| (*f).clone()).collect();
     let weights = Tensor::<1>::from_floats(stats.class_weights.as_slice(), &device);
-    let knn = if config.eval.knn {
-        Some(
-            KnnRefiner::new(KnnConfig::default())
-                .map_err(|e| TrainError::Mismatch(e.to_string()))?,
-        )
-    } else {
-        None
-    };
-    let evaluator = Evaluator {
-        table: &table,
-        num_train: prepared.classes.num_train(),
-        ignore: prepared.classes.ignore_id(),
-        knn: knn.as_ref(),
-    };
+    let knn = knn_refiner(config.eval.knn)?;
+    let evaluator = prepared.evaluator(&table, knn.as_ref());
     let mut epochs_run = 0;
     for epoch in start_epoch..config.optim.epochs {
         let started = Instant::now();

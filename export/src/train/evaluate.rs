@@ -6,14 +6,14 @@ use std::path::Path;
 use lidarseg_runtime::class_table::ClassTable;
 use lidarseg_runtime::classes::SplitName;
 use lidarseg_runtime::dataset::Frame;
-use lidarseg_runtime::knn::{KnnConfig, KnnRefiner};
 
-use super::base::{DataStats, TrainError, TrainObserver, prepare, present_frames, score};
+use super::base::{
+    DataStats, TrainError, TrainObserver, knn_refiner, prepare, present_frames, score,
+};
 use super::checkpoint::{RunDir, load_model, read_toml};
 use super::config::TrainConfig;
 use super::device::inference_device;
 use crate::dataset::loader::SampleSource;
-use crate::eval::Evaluator;
 use crate::eval::metrics::Scores;
 
 /// Scores the latest checkpoint of the run at `run` on `split` of the dataset at `data`.
@@ -37,20 +37,8 @@ pub fn evaluate_run(
         &inference_device(),
     )?;
     let frames: Vec<&Frame> = present_frames(&prepared, split, data)?;
-    let refiner = if knn {
-        Some(
-            KnnRefiner::new(KnnConfig::default())
-                .map_err(|e| TrainError::Mismatch(e.to_string()))?,
-        )
-    } else {
-        None
-    };
-    let evaluator = Evaluator {
-        table: &table,
-        num_train: prepared.classes.num_train(),
-        ignore: prepared.classes.ignore_id(),
-        knn: refiner.as_ref(),
-    };
+    let refiner = knn_refiner(knn)?;
+    let evaluator = prepared.evaluator(&table, refiner.as_ref());
     let source = SampleSource {
         sensor: prepared.sensor.clone(),
         norm: stats.normalization,
