@@ -12,7 +12,7 @@ use burn::optim::{GradientsParams, ModuleOptimizer, SgdConfig};
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
-use lidarseg_runtime::class_table::ClassTable;
+use lidarseg_runtime::class_table::{ClassTable, TargetPolicy};
 use lidarseg_runtime::classes::{DatasetClasses, SplitName};
 use lidarseg_runtime::config::ConfigError;
 use lidarseg_runtime::dataset::{Dataset, DatasetError, Frame};
@@ -118,6 +118,23 @@ pub struct Prepared {
 }
 
 impl Prepared {
+    /// The samples of this dataset for a model with channels `table`, normalised with
+    /// `norm`, labelled by `policy`.
+    pub fn source(
+        &self,
+        norm: Normalization,
+        table: &ClassTable,
+        policy: TargetPolicy,
+    ) -> SampleSource {
+        SampleSource {
+            sensor: self.sensor.clone(),
+            norm,
+            classes: self.classes.clone(),
+            table: table.clone(),
+            policy,
+        }
+    }
+
     /// An evaluator of models with output channels `table` on this dataset's classes.
     pub fn evaluator<'a>(
         &'a self,
@@ -278,13 +295,7 @@ pub fn train_base(
         (model, optimizer(config), 0, 0)
     };
 
-    let source = SampleSource {
-        sensor: prepared.sensor.clone(),
-        norm: stats.normalization,
-        classes: prepared.classes.clone(),
-        table: table.clone(),
-        policy,
-    };
+    let source = prepared.source(stats.normalization, &table, policy);
     let loader = LoaderConfig {
         batch_size: config.optim.batch_size,
         crop_width: Some(config.data.crop_width),

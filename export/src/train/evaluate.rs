@@ -13,7 +13,6 @@ use super::base::{
 use super::checkpoint::{RunDir, load_model, read_toml};
 use super::config::TrainConfig;
 use super::device::inference_device;
-use crate::dataset::loader::SampleSource;
 use crate::eval::metrics::Scores;
 
 /// Scores the latest checkpoint of the run at `run` on `split` of the dataset at `data`.
@@ -39,12 +38,6 @@ pub fn evaluate_run(
     let frames: Vec<&Frame> = present_frames(&prepared, split, data)?;
     let refiner = knn_refiner(knn)?;
     let evaluator = prepared.evaluator(&table, refiner.as_ref());
-    let source = SampleSource {
-        sensor: prepared.sensor.clone(),
-        norm: stats.normalization,
-        classes: prepared.classes.clone(),
-        table: table.clone(),
-        policy: config.data.novel_as.policy(),
-    };
+    let source = prepared.source(stats.normalization, &table, config.data.novel_as.policy());
     score(&model, &source, &evaluator, &frames, 1, observer)
 }
