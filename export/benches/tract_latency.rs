@@ -2,8 +2,10 @@
 //! runtime's own `Network`, at the sensor's full image size: the figure that decides whether
 //! a model fits the runtime's latency budget (backbone + head <= 60 ms median at 64 x 2048).
 //!
-//! `cargo bench -p lidarseg-export --bench tract_latency -- [PRESET] [RUNS]` (default
-//! `small 20`); prints GFLOP, load time and median / p90 / max per network and thread count.
+//! `cargo bench -p lidarseg-export --bench tract_latency -- [MODEL ...] [RUNS]` (default
+//! `small 20`), where each MODEL is a preset name or the path of a TOML file holding a whole
+//! `ModelConfig`; prints parameters, GFLOP, load time and median / p90 / max per network and
+//! thread count for each model in turn.
 
 use std::time::{Duration, Instant};
 
@@ -29,14 +31,39 @@ fn stats(mut t: Vec<Duration>) -> (f64, f64, f64) {
     )
 }
 
+fn model_config(name: &str) -> Result<ModelConfig, Box<dyn std::error::Error>> {
+    if name.ends_with(".toml") {
+        let text = std::fs::read_to_string(name).map_err(|e| format!("{name}: {e}"))?;
+        Ok(ModelConfig::from_toml_str(&text).map_err(|e| format!("{name}: {e}"))?)
+    } else {
+        Ok(ModelConfig::preset(name)?)
+    }
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with("--"))
         .collect();
-    let preset = args.first().map_or("small", String::as_str);
-    let runs: usize = args.get(1).map_or(Ok(20), |r| r.parse())?;
-    let config = ModelConfig::preset(preset)?;
+    let (numbers, mut models): (Vec<&String>, Vec<&String>) =
+        args.iter().partition(|a| a.parse::<usize>().is_ok());
+    let runs: usize = numbers.first().map_or(Ok(20), |r| r.parse())?;
+    let small = "small".to_string();
+    if models.is_empty() {
+        models.push(&small);
+    }
+    for name in models {
+        time_model(name, &model_config(name)?, runs)?;
+    }
+    Ok(())
+}
+
+fn time_model(
+    preset: &str,
+    config: &ModelConfig,
+    runs: usize,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let config = config.clone();
     let device = Device::flex();
     let model = SegmentationModel::new(&config, CLASSES, &device)?.valid();
     // FLOP = 2 x multiply-adds of the convolutions.
@@ -48,7 +75,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let backbone = encode(&backbone_graph(&model.backbone, HEIGHT, WIDTH)?);
     let head = encode(&head_graph(&model.heads, HEIGHT, WIDTH)?);
     println!(
-        "preset `{preset}` with a {CLASSES}-class head at {HEIGHT}x{WIDTH}: {gflop:.2} GFLOP, ONNX {} + {} bytes, {runs} runs",
+        "model `{preset}` with a {CLASSES}-class head at {HEIGHT}x{WIDTH}: {:.3} M parameters, {gflop:.2} GFLOP, ONNX {} + {} bytes, {runs} runs",
+        config.num_params(CLASSES) as f64 / 1e6,
         backbone.len(),
         head.len()
     );
@@ -87,6 +115,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "  backbone + head median {t50:7.1} ms  p90 {t90:7.1}  max {tmax:7.1}  ({:.1} GFLOP/s)",
             gflop / (t50 / 1e3)
         );
+        let features = b.run(input.clone().into())?;
+        let mut ops = b.profile(input.clone().into())?;
+        ops.extend(h.profile(features)?);
+        ops.sort_by_key(|o| std::cmp::Reverse(o.time));
+        let line: Vec<String> = ops
+            .iter()
+            .take(8)
+            .map(|o| format!("{} x{} {:.1}", o.op, o.nodes, o.time.as_secs_f64() * 1e3))
+            .collect();
+        println!("  per op (ms): {}", line.join(", "));
     }
     Ok(())
 }

@@ -3,9 +3,10 @@
 //! The offline half of lidarseg: synthetic SemanticKITTI data ([`synth`]), dataset statistics
 //! ([`stats`]) and pictures of scans ([`render`]); training samples ([`dataset`]), the
 //! SalsaNext network ([`model`]) and its losses ([`loss`]), base training ([`train`]),
-//! evaluation ([`eval`]) and the ONNX writer ([`onnx`]). The binary `lidarseg-export` is a
+//! evaluation ([`eval`]), the ONNX writer ([`onnx`]) and model bundles ([`bundle`]). The binary `lidarseg-export` is a
 //! thin command line over this library.
 
+pub mod bundle;
 pub mod dataset;
 pub mod eval;
 pub mod loss;

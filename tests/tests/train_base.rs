@@ -4,10 +4,12 @@
 
 use std::path::{Path, PathBuf};
 
+use lidarseg_export::bundle::run::{ExportOptions, export_run};
 use lidarseg_export::synth::{SynthConfig, generate};
 use lidarseg_export::train::base::{EpochRecord, TrainObserver, train_base};
 use lidarseg_export::train::config::TrainConfig;
 use lidarseg_export::train::evaluate::evaluate_run;
+use lidarseg_runtime::bundle::manifest::BundleKind;
 use lidarseg_runtime::classes::SplitName;
 use lidarseg_runtime::sensor::SensorConfig;
 
@@ -158,11 +160,9 @@ fn tiny_base_training_learns_checkpoints_resumes_and_evaluates() {
     assert_eq!(metrics.lines().count(), 8);
 }
 
-/// Known open bug (issue 4): the scores of the reloaded last checkpoint differ slightly from
-/// the trainer's in-memory final scores, so a checkpoint does not yet reproduce its model
-/// exactly (BatchNorm running statistics are the first suspect). Run with `--ignored`.
+/// The last checkpoint, reloaded by `eval`, scores exactly what the trainer scored in memory
+/// (BatchNorm running statistics included).
 #[test]
-#[ignore = "open: reloaded checkpoint differs slightly from the trained model (issue 4)"]
 fn reloaded_checkpoint_reproduces_the_trained_model() {
     let dir = tempfile::tempdir().unwrap();
     let (sensor, data) = tiny_dataset(dir.path());
@@ -184,4 +184,22 @@ fn reloaded_checkpoint_reproduces_the_trained_model() {
     )
     .unwrap();
     assert_eq!(reloaded, summary.scores);
+
+    // The run exports as a bundle the runtime serves, carrying the run's scores.
+    let bundle = dir.path().join("bundle");
+    let options = ExportOptions {
+        id: None,
+        version: 1,
+        kind: BundleKind::Full,
+    };
+    let manifest = export_run(&run, &bundle, &options).unwrap();
+    assert_eq!(manifest.bundle.id, "run");
+    assert_eq!(
+        manifest.training.metrics["miou_base"],
+        summary.scores.miou_base
+    );
+    let loaded = lidarseg_runtime::bundle::open_full(&bundle, 1).unwrap();
+    assert_eq!(loaded.head.output_shape(), &[1, 16, 16, 256]);
+    let err = export_run(&run, &bundle, &options).unwrap_err();
+    assert!(err.to_string().contains("already exists"), "{err}");
 }

@@ -1,6 +1,7 @@
 //! Command-line parsing, one module per subcommand.
 
 mod eval;
+mod export;
 mod render;
 mod stats;
 mod synth;
@@ -28,6 +29,8 @@ enum Command {
     TrainBase(train::TrainBaseArgs),
     /// Evaluates a run's latest checkpoint point-wise on a split (per-class IoU, mIoU).
     Eval(eval::EvalArgs),
+    /// Writes a run's latest checkpoint as an ONNX model bundle (or a head-only bundle).
+    Export(export::ExportArgs),
 }
 
 /// Runs the parsed command.
@@ -38,5 +41,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(a) => render::run(&a),
         Command::TrainBase(a) => train::run(&a),
         Command::Eval(a) => eval::run(&a),
+        Command::Export(a) => export::run(&a),
     }
 }

@@ -37,7 +37,7 @@ pub enum ModelConfigError {
 }
 
 /// Names accepted by [`ModelConfig::preset`].
-pub const PRESETS: [&str; 2] = ["small", "paper"];
+pub const PRESETS: [&str; 3] = ["small", "paper", "tiny"];
 
 /// Shape of the backbone: widths per stage, stem stride, dropout.
 ///
@@ -97,11 +97,13 @@ impl ModelConfig {
         }
     }
 
-    /// The default: SalsaNext's topology at about 1/70 of its cost (about 1.7 GFLOP at
-    /// 64 x 2048 with a 16-class head). The stem halves the azimuth resolution (HDL-64 scans are
-    /// 4x wider than a KITTI camera image and neighbouring columns are nearly redundant) and the
-    /// widths are cut most where the resolution is highest; a full-resolution tail that sees the
-    /// raw input again restores per-column detail for the 16-channel features.
+    /// The default: SalsaNext's topology at about 1/130 of its cost (0.94 GFLOP at 64 x 2048
+    /// with a 20-class head; 58 ms for backbone + head in tract on one core of the 2-core
+    /// development machine). The stem's patchify convolution takes 4 columns at a time (HDL-64
+    /// scans are 4x wider than a KITTI camera image and neighbouring columns are nearly
+    /// redundant), which measured faster than halving the widths at stride 2: tract's cost here
+    /// is per pixel more than per multiply-add. A full-resolution tail that sees the raw input
+    /// again restores per-column detail for the 16-channel features.
     pub fn small() -> Self {
         Self {
             in_channels: 5,
@@ -109,8 +111,23 @@ impl ModelConfig {
             context_blocks: 2,
             encoder_widths: vec![8, 16, 32, 48, 64],
             decoder_widths: vec![32, 16, 12, 8],
-            stem_stride: [1, 2],
+            stem_stride: [1, 4],
             tail_width: 16,
+            dropout: 0.2,
+        }
+    }
+
+    /// The smallest network of this topology (two pooled blocks, about 4k parameters): for
+    /// tests and smoke runs that must train in seconds, never for serving.
+    pub fn tiny() -> Self {
+        Self {
+            in_channels: 5,
+            context_width: 4,
+            context_blocks: 1,
+            encoder_widths: vec![4, 8, 8],
+            decoder_widths: vec![8, 4],
+            stem_stride: [1, 2],
+            tail_width: 6,
             dropout: 0.2,
         }
     }
@@ -120,6 +137,7 @@ impl ModelConfig {
         match name {
             "small" | "default" => Ok(Self::small()),
             "paper" => Ok(Self::paper()),
+            "tiny" => Ok(Self::tiny()),
             other => Err(ModelConfigError::UnknownPreset(other.to_string())),
         }
     }
@@ -260,7 +278,7 @@ mod tests {
         assert_eq!(paper.feature_channels(), 32);
         let small = ModelConfig::small();
         small.validate().unwrap();
-        assert_eq!(small.downsampling(), [16, 32]);
+        assert_eq!(small.downsampling(), [16, 64]);
         assert_eq!(small.feature_channels(), 16);
         assert!(small.check_input(64, 2048).is_ok());
         assert!(small.check_input(64, 2040).is_err());

@@ -278,24 +278,13 @@ mod tests {
     use super::*;
     use burn::tensor::{Distribution, Tolerance};
 
-    /// A tiny SalsaNext-shaped config for fast tests (2 pooled blocks, strided stem).
-    pub(crate) fn tiny() -> ModelConfig {
-        ModelConfig {
-            in_channels: 5,
-            context_width: 4,
-            context_blocks: 1,
-            encoder_widths: vec![4, 8, 8],
-            decoder_widths: vec![8, 4],
-            stem_stride: [1, 2],
-            tail_width: 6,
-            dropout: 0.2,
-        }
-    }
-
     #[test]
     fn forward_shapes_default_and_tiny() {
         let d = Device::flex();
-        for (config, (h, w)) in [(ModelConfig::small(), (16, 64)), (tiny(), (16, 64))] {
+        for (config, (h, w)) in [
+            (ModelConfig::small(), (16, 64)),
+            (ModelConfig::tiny(), (16, 64)),
+        ] {
             let model = SegmentationModel::new(&config, 16, &d).unwrap();
             let x = Tensor::<4>::random([2, 5, h, w], Distribution::Default, &d);
             model.backbone.check_input(x.dims()).unwrap();
@@ -311,7 +300,7 @@ mod tests {
     #[test]
     fn split_equals_joined_and_heads_concatenate() {
         let d = Device::flex();
-        let mut model = SegmentationModel::new(&tiny(), 16, &d).unwrap();
+        let mut model = SegmentationModel::new(&ModelConfig::tiny(), 16, &d).unwrap();
         model.push_head(Head::new(6, 4, &d).unwrap()).unwrap();
         assert_eq!(model.classes(), 20);
         // Inference mode: no dropout, BN on running statistics; the device has no autodiff
@@ -342,7 +331,7 @@ mod tests {
         use burn::optim::momentum::MomentumConfig;
         use burn::optim::{GradientsParams, SgdConfig};
         let d = Device::flex().autodiff();
-        let model = SegmentationModel::new(&tiny(), 16, &d).unwrap();
+        let model = SegmentationModel::new(&ModelConfig::tiny(), 16, &d).unwrap();
         let before = model.heads[0].conv.weight.val().inner();
         let mut optim = SgdConfig::new()
             .with_momentum(Some(
@@ -363,7 +352,7 @@ mod tests {
     #[test]
     fn wrong_shapes_are_typed_errors() {
         let d = Device::flex();
-        let mut model = SegmentationModel::new(&tiny(), 16, &d).unwrap();
+        let mut model = SegmentationModel::new(&ModelConfig::tiny(), 16, &d).unwrap();
         assert!(model.backbone.check_input([1, 5, 16, 60]).is_err());
         assert!(model.backbone.check_input([1, 4, 16, 64]).is_err());
         assert!(model.push_head(Head::new(5, 4, &d).unwrap()).is_err());
@@ -373,11 +362,15 @@ mod tests {
     #[test]
     fn record_round_trip_keeps_outputs() {
         let d = Device::flex();
-        let model = SegmentationModel::new(&tiny(), 16, &d).unwrap().valid();
+        let model = SegmentationModel::new(&ModelConfig::tiny(), 16, &d)
+            .unwrap()
+            .valid();
         let x = Tensor::<4>::random([1, 5, 16, 64], Distribution::Default, &d);
         let want = model.forward(x.clone());
         let bytes = model.clone().into_record().into_bytes().unwrap();
-        let fresh = SegmentationModel::new(&tiny(), 16, &d).unwrap().valid();
+        let fresh = SegmentationModel::new(&ModelConfig::tiny(), 16, &d)
+            .unwrap()
+            .valid();
         let record = burn::store::ModuleRecord::from_bytes(bytes).unwrap();
         let loaded = fresh.try_load_record(record).unwrap();
         loaded

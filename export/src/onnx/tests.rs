@@ -149,14 +149,8 @@ mod parity {
 
     fn tiny() -> ModelConfig {
         ModelConfig {
-            in_channels: 5,
-            context_width: 4,
             context_blocks: 2,
-            encoder_widths: vec![4, 8, 8],
-            decoder_widths: vec![8, 4],
-            stem_stride: [1, 2],
-            tail_width: 6,
-            dropout: 0.2,
+            ..ModelConfig::tiny()
         }
     }
 

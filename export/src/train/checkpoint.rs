@@ -130,8 +130,11 @@ impl RunDir {
         let model_file = format!("checkpoints/epoch-{epochs_done:04}.model.bpk");
         let optim_file = format!("checkpoints/epoch-{epochs_done:04}.optim.bpk");
         let path = self.path(&model_file);
+        // `valid()` first: it folds the running-statistics update of the last forward pass
+        // into the BatchNorm state, which `into_record` alone would leave out (burn keeps
+        // per-thread pending updates), so the checkpoint scores what the trained model does.
         let bytes = model
-            .clone()
+            .valid()
             .into_record()
             .into_bytes()
             .map_err(|e| file_error(&path, format!("{e:?}")))?;
@@ -196,4 +199,39 @@ pub fn load_optimizer(
             path: path.to_path_buf(),
             reason: format!("{e:?}"),
         })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::optim::{GradientsParams, SgdConfig};
+    use burn::tensor::{Distribution, Tensor, Tolerance};
+
+    /// A model trained on an autodiff device (so BatchNorm running statistics move), saved and
+    /// reloaded on the inference device, computes what the trained model computes in
+    /// inference mode.
+    #[test]
+    fn saved_checkpoint_reproduces_the_trained_model() {
+        let train = Device::flex().autodiff();
+        let mut model = SegmentationModel::new(&ModelConfig::tiny(), 16, &train).unwrap();
+        let mut optim = SgdConfig::new().init();
+        for _ in 0..3 {
+            let x = Tensor::<4>::random([2, 5, 16, 64], Distribution::Normal(0.5, 2.0), &train);
+            let loss = model.forward(x).powi_scalar(2).mean();
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(0.05, model, grads);
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::create(dir.path()).unwrap();
+        let state = run.save(&model, &optim, 1, 3).unwrap();
+        let infer = Device::flex();
+        let loaded =
+            load_model(&run.path(&state.model), &ModelConfig::tiny(), &[16], &infer).unwrap();
+        let x = Tensor::<4>::random([1, 5, 16, 64], Distribution::Normal(0.5, 2.0), &infer);
+        let want = model.valid().forward(x.clone()).into_data();
+        loaded
+            .forward(x)
+            .into_data()
+            .assert_approx_eq::<f32>(&want, Tolerance::absolute(1e-6));
+    }
 }

@@ -301,7 +301,7 @@ fn read(dir: &Path, file: &str) -> Result<Vec<u8>, BundleError> {
 }
 
 /// Reads the bundle at `dir`, validates its manifest and checks every listed file against
-/// its hash. Networks are not loaded yet (see [`super::load`]).
+/// its hash. Networks are not loaded yet (see [`super::load::load_full`]).
 pub fn verify(dir: &Path) -> Result<VerifiedBundle, BundleError> {
     let text = read(dir, MANIFEST_FILE)?;
     let text = String::from_utf8(text).map_err(|e| BundleError::Manifest {

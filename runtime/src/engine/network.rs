@@ -2,6 +2,7 @@
 //! that is reused from run to run.
 
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use tract_linalg::multithread::Executor;
 use tract_onnx::prelude::*;
@@ -141,4 +142,52 @@ impl Network {
             reason: "the model produced no output".to_string(),
         })
     }
+
+    /// Runs the network once on `input`, timing every node, and returns the time spent per
+    /// operator kind (tract's op name, e.g. `Conv`/`OptMatMul`, `LeakyRelu`), largest first.
+    /// For finding where a model's latency goes; the serving path uses [`run`](Self::run).
+    pub fn profile(&mut self, input: TValue) -> Result<Vec<OpTime>, NetworkError> {
+        let mut times: Vec<OpTime> = Vec::new();
+        let timed = |ctx: &tract_onnx::tract_core::plan::EvalContext<'_>,
+                     state: Option<&mut (dyn tract_onnx::tract_core::ops::OpState + 'static)>,
+                     node: &TypedNode,
+                     inputs: TVec<TValue>|
+         -> TractResult<TVec<TValue>> {
+            let started = Instant::now();
+            let out = tract_onnx::tract_core::plan::eval(ctx, state, node, inputs)?;
+            let spent = started.elapsed();
+            let op = node.op().name();
+            match times.iter_mut().find(|t| t.op == op) {
+                Some(t) => {
+                    t.time += spent;
+                    t.nodes += 1;
+                }
+                None => times.push(OpTime {
+                    op: op.to_string(),
+                    time: spent,
+                    nodes: 1,
+                }),
+            }
+            Ok(out)
+        };
+        self.state
+            .run_plan_with_eval(tvec![input], timed)
+            .map_err(|e| NetworkError::Run {
+                file: self.file.clone(),
+                reason: format!("{e:#}"),
+            })?;
+        times.sort_by_key(|t| std::cmp::Reverse(t.time));
+        Ok(times)
+    }
+}
+
+/// Time spent in one operator kind during [`Network::profile`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OpTime {
+    /// tract's name of the operator.
+    pub op: String,
+    /// Total time over its nodes.
+    pub time: Duration,
+    /// How many nodes of this kind ran.
+    pub nodes: usize,
 }

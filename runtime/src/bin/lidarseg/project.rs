@@ -1,35 +1,17 @@
-//! `lidarseg`: the on-vehicle segmentation runtime.
-//!
-//! A thin binary over the `lidarseg_runtime` library: arguments are parsed here, validated
-//! into the library's typed configs, and handed over.
+//! `lidarseg project`: one scan through the projection, with the point accounting.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::{Parser, Subcommand};
 
 use lidarseg_runtime::classes::DatasetClasses;
 use lidarseg_runtime::projection::{Normalization, RangeProjector};
 use lidarseg_runtime::scanfile::ScanReader;
 use lidarseg_runtime::sensor::SensorConfig;
 
-/// Few-shot LiDAR semantic segmentation on the vehicle.
-#[derive(Debug, Parser)]
-#[command(name = "lidarseg", version, about)]
-struct Cli {
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Debug, Subcommand)]
-enum Command {
-    /// Projects one scan with a sensor config and reports what happened to its points:
-    /// the check to run when bringing up a new sensor or config.
-    Project(ProjectArgs),
-}
-
+/// Arguments of `project`.
 #[derive(Debug, clap::Args)]
-struct ProjectArgs {
+pub struct ProjectArgs {
     /// The `.bin` scan.
     #[arg(long)]
     scan: PathBuf,
@@ -44,7 +26,8 @@ struct ProjectArgs {
     classes: PathBuf,
 }
 
-fn project(args: &ProjectArgs) -> anyhow::Result<()> {
+/// Runs `project`.
+pub fn run(args: &ProjectArgs) -> anyhow::Result<()> {
     let sensor = SensorConfig::load(&args.sensor)?;
     let mut reader = ScanReader::new();
     let mut points = Vec::new();
@@ -112,12 +95,4 @@ fn project(args: &ProjectArgs) -> anyhow::Result<()> {
         println!("  labels: every raw id is in {}", args.classes.display());
     }
     Ok(())
-}
-
-fn main() -> anyhow::Result<()> {
-    env_logger::init();
-    let cli = Cli::parse();
-    match &cli.command {
-        Command::Project(args) => project(args),
-    }
 }

@@ -1,0 +1,119 @@
+//! `lidarseg-export export`: a training run directory's latest checkpoint as a bundle.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use lidarseg_runtime::bundle::manifest::{BundleKind, Manifest, TrainingInfo};
+use lidarseg_runtime::class_table::ClassTable;
+use lidarseg_runtime::config::ConfigError;
+use lidarseg_runtime::sensor::SensorConfig;
+
+use crate::eval::metrics::Scores;
+use crate::model::ModelConfig;
+use crate::train::base::DataStats;
+use crate::train::checkpoint::{CheckpointError, RunDir, load_model, read_toml};
+use crate::train::config::TrainConfig;
+use crate::train::device::inference_device;
+
+use super::build::{BuildError, BundleMeta, build_bundle};
+use super::write::{WriteError, write_bundle_dir};
+
+/// Why a run could not be exported.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The run directory or its checkpoint could not be read.
+    #[error(transparent)]
+    Run(#[from] CheckpointError),
+    /// The run's sensor config could not be read.
+    #[error(transparent)]
+    Sensor(#[from] ConfigError),
+    /// The run's final scores could not be read.
+    #[error("{path}: {reason}")]
+    Scores {
+        /// The scores file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// The model could not be made into a bundle.
+    #[error(transparent)]
+    Build(#[from] BuildError),
+    /// The bundle directory could not be written.
+    #[error(transparent)]
+    Write(#[from] WriteError),
+}
+
+/// How to name and shape the bundle.
+#[derive(Debug, Clone)]
+pub struct ExportOptions {
+    /// Bundle id; the run directory's name when `None`.
+    pub id: Option<String>,
+    /// Bundle version.
+    pub version: u32,
+    /// Full bundle or head only.
+    pub kind: BundleKind,
+}
+
+/// Validation scores of a run in percent, by the manifest's metric names.
+fn run_metrics(path: &Path) -> Result<BTreeMap<String, f64>, ExportError> {
+    if !path.is_file() {
+        return Ok(BTreeMap::new());
+    }
+    let scores_error = |reason: String| ExportError::Scores {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| scores_error(e.to_string()))?;
+    let scores: Scores = serde_json::from_str(&text).map_err(|e| scores_error(e.to_string()))?;
+    Ok(BTreeMap::from([
+        ("miou_base".to_string(), scores.miou_base),
+        ("miou_novel".to_string(), scores.miou_novel),
+        ("miou".to_string(), scores.miou),
+        ("accuracy".to_string(), scores.accuracy),
+    ]))
+}
+
+/// Writes the latest checkpoint of the base-training run at `run` as the bundle directory
+/// `out` (atomically; `out` must not exist) and returns its manifest.
+pub fn export_run(
+    run: &Path,
+    out: &Path,
+    options: &ExportOptions,
+) -> Result<Manifest, ExportError> {
+    let dir = RunDir::open(run)?;
+    let config: TrainConfig = read_toml(&dir.path("config.toml"))?;
+    let model_config: ModelConfig = read_toml(&dir.path("model.toml"))?;
+    let classes: ClassTable = read_toml(&dir.path("classes.toml"))?;
+    let stats: DataStats = read_toml(&dir.path("data_stats.toml"))?;
+    let sensor = SensorConfig::load(&config.data.sensor)?;
+    let state = dir.state()?;
+    let model = load_model(
+        &dir.path(&state.model),
+        &model_config,
+        &[classes.len()],
+        &inference_device(),
+    )?;
+    let id = options.id.clone().unwrap_or_else(|| {
+        run.file_name().map_or_else(
+            || "bundle".to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        )
+    });
+    let meta = BundleMeta {
+        id,
+        version: options.version,
+        sensor,
+        normalization: stats.normalization,
+        classes,
+        training: TrainingInfo {
+            method: "base".to_string(),
+            shots: 0,
+            seed: config.seed,
+            run: format!("{} (epoch {})", run.display(), state.epochs_done),
+            metrics: run_metrics(&dir.path("eval.json"))?,
+        },
+    };
+    let built = build_bundle(&model, &model_config, meta, options.kind)?;
+    write_bundle_dir(out, &built.files)?;
+    Ok(built.manifest)
+}
