@@ -2,95 +2,21 @@
 //! verifies and loads it with tract and computes what burn computes; every kind of broken
 //! bundle is refused with an error that names the problem, and none panics.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use burn::module::Module;
-use burn::optim::{GradientsParams, SgdConfig};
 use burn::tensor::{Device, Distribution, Tensor};
 use tract_onnx::prelude::Tensor as TractTensor;
 
-use lidarseg_export::bundle::build::{BundleMeta, build_bundle};
-use lidarseg_export::bundle::write::write_bundle_dir;
 use lidarseg_export::model::{Head, ModelConfig, SegmentationModel};
 use lidarseg_runtime::bundle::hash::sha256_hex;
 use lidarseg_runtime::bundle::load::{load_full, load_head};
-use lidarseg_runtime::bundle::manifest::{BundleKind, TrainingInfo};
+use lidarseg_runtime::bundle::manifest::BundleKind;
 use lidarseg_runtime::bundle::verify::verify;
 use lidarseg_runtime::bundle::{OpenError, open_full};
 use lidarseg_runtime::class_table::ClassTable;
-use lidarseg_runtime::classes::DatasetClasses;
-use lidarseg_runtime::projection::Normalization;
-use lidarseg_runtime::sensor::SensorConfig;
-
-const H: usize = 16;
-const W: usize = 256;
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn sensor() -> SensorConfig {
-    let mut s = SensorConfig::load(&repo().join("configs/sensors/vlp16.toml")).unwrap();
-    s.image.width = W;
-    s
-}
-
-fn classes() -> DatasetClasses {
-    DatasetClasses::load(&repo().join("configs/semantic-kitti.toml")).unwrap()
-}
-
-/// A tiny model trained a few SGD steps on an autodiff device, so that weights and BatchNorm
-/// running statistics are far from their initial values, returned in inference mode.
-fn trained(classes: usize, seed: u64) -> SegmentationModel {
-    let device = Device::flex().autodiff();
-    device.seed(seed);
-    let mut model = SegmentationModel::new(&ModelConfig::tiny(), classes, &device).unwrap();
-    let mut optim = SgdConfig::new().init();
-    for _ in 0..3 {
-        let x = Tensor::<4>::random([2, 5, H, W], Distribution::Normal(0.3, 1.5), &device);
-        let loss = model.forward(x).powi_scalar(2).mean();
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(0.05, model, grads);
-    }
-    model.valid()
-}
-
-fn meta(id: &str, table: ClassTable) -> BundleMeta {
-    BundleMeta {
-        id: id.to_string(),
-        version: 3,
-        sensor: sensor(),
-        normalization: Normalization {
-            means: [10.0, 0.5, -0.2, -1.0, 0.3],
-            stds: [8.0, 11.0, 9.0, 1.1, 0.2],
-        },
-        classes: table,
-        training: TrainingInfo {
-            method: "base".to_string(),
-            shots: 0,
-            seed: 7,
-            run: "tests".to_string(),
-            metrics: Default::default(),
-        },
-    }
-}
-
-fn write(model: &SegmentationModel, meta: BundleMeta, kind: BundleKind, out: &Path) {
-    let built = build_bundle(model, &ModelConfig::tiny(), meta, kind).unwrap();
-    write_bundle_dir(out, &built.files).unwrap();
-}
-
-fn base_bundle(dir: &Path) -> (SegmentationModel, PathBuf) {
-    let model = trained(16, 1);
-    let out = dir.join("base");
-    write(
-        &model,
-        meta("base", ClassTable::base(&classes())),
-        BundleKind::Full,
-        &out,
-    );
-    (model, out)
-}
+use lidarseg_tests::{
+    H, W, dataset_classes, tiny_base_bundle, tiny_meta, trained_tiny, write_tiny_bundle,
+};
 
 /// Max absolute difference, and that difference relative to the largest magnitude of `want`.
 fn compare(got: &[f32], want: &[f32]) -> (f32, f32) {
@@ -128,7 +54,7 @@ fn assert_parity(model: &SegmentationModel, dir: &Path, what: &str) {
 #[test]
 fn base_and_fine_tuned_bundles_compute_what_burn_computes() {
     let dir = tempfile::tempdir().unwrap();
-    let (base, out) = base_bundle(dir.path());
+    let (base, out) = tiny_base_bundle(dir.path());
     assert_parity(&base, &out, "base (16 classes)");
     let manifest = verify(&out).unwrap().manifest;
     assert_eq!(
@@ -138,14 +64,14 @@ fn base_and_fine_tuned_bundles_compute_what_burn_computes() {
     assert_eq!(manifest.bundle.kind, BundleKind::Full);
 
     // A fine-tuned model: the base head plus a 4-class novel head, served as one head.
-    let mut tuned = trained(16, 2);
+    let mut tuned = trained_tiny(16, 2);
     tuned
         .push_head(Head::new(ModelConfig::tiny().feature_channels(), 4, &Device::flex()).unwrap())
         .unwrap();
     let out = dir.path().join("tuned");
-    write(
+    write_tiny_bundle(
         &tuned,
-        meta("tuned", ClassTable::with_novel(&classes())),
+        tiny_meta("tuned", ClassTable::with_novel(&dataset_classes())),
         BundleKind::Full,
         &out,
     );
@@ -157,7 +83,7 @@ fn base_and_fine_tuned_bundles_compute_what_burn_computes() {
 #[test]
 fn head_only_bundle_swaps_onto_its_backbone_only() {
     let dir = tempfile::tempdir().unwrap();
-    let (base, base_dir) = base_bundle(dir.path());
+    let (base, base_dir) = tiny_base_bundle(dir.path());
     let loaded = open_full(&base_dir, 1).unwrap();
     let features = loaded.backbone.output_shape().to_vec();
 
@@ -167,9 +93,9 @@ fn head_only_bundle_swaps_onto_its_backbone_only() {
         .push_head(Head::new(ModelConfig::tiny().feature_channels(), 4, &Device::flex()).unwrap())
         .unwrap();
     let head_dir = dir.path().join("head");
-    write(
+    write_tiny_bundle(
         &tuned,
-        meta("head", ClassTable::with_novel(&classes())),
+        tiny_meta("head", ClassTable::with_novel(&dataset_classes())),
         BundleKind::HeadOnly,
         &head_dir,
     );
@@ -180,11 +106,11 @@ fn head_only_bundle_swaps_onto_its_backbone_only() {
     assert_eq!(head.head.output_shape(), &[1, 20, H, W]);
 
     // A head-only bundle trained on another backbone is refused.
-    let other = trained(16, 9);
+    let other = trained_tiny(16, 9);
     let other_dir = dir.path().join("other-head");
-    write(
+    write_tiny_bundle(
         &other,
-        meta("other", ClassTable::base(&classes())),
+        tiny_meta("other", ClassTable::base(&dataset_classes())),
         BundleKind::HeadOnly,
         &other_dir,
     );
@@ -245,7 +171,7 @@ fn refusal(dir: &Path) -> String {
 #[test]
 fn broken_bundles_are_refused_with_the_reason() {
     let dir = tempfile::tempdir().unwrap();
-    let (_, good) = base_bundle(dir.path());
+    let (_, good) = tiny_base_bundle(dir.path());
     let fresh = |name: &str| {
         let to = dir.path().join(name);
         std::fs::create_dir(&to).unwrap();
@@ -277,7 +203,7 @@ fn broken_bundles_are_refused_with_the_reason() {
 
     // A head with 20 outputs where the manifest's class table and shapes say 16.
     let b = fresh("class-count");
-    let wide = trained(20, 1);
+    let wide = trained_tiny(20, 1);
     let head = lidarseg_export::onnx::graph::encode(
         &lidarseg_export::onnx::model::head_graph(&wide.heads, H, W).unwrap(),
     );
