@@ -15,12 +15,19 @@ pub mod classes;
 pub mod config;
 pub mod dataset;
 pub mod engine;
+#[cfg(feature = "ipc")]
+pub mod ipc;
 pub mod knn;
 pub mod labelmap;
+pub mod metrics;
 pub mod point;
 pub mod projection;
+pub mod runtime_config;
 pub mod scanfile;
 pub mod sensor;
+#[cfg(feature = "ipc")]
+pub mod serve;
+pub mod stats;
 pub mod unprojection;
 
 pub use point::Point;

@@ -1,10 +1,14 @@
 //! The LiDAR point as it lies in `.bin` files and on the shared-memory wire.
 
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
+
 /// One LiDAR return: position in the sensor frame (metres) and remission as the sensor
 /// reports it. `#[repr(C)]`: four little-endian `f32`, 16 bytes, the layout of a KITTI `.bin`
 /// record and of the `scans` service payload.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("lidarseg::Point"))]
 pub struct Point {
     /// Forward, metres.
     pub x: f32,

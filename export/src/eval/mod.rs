@@ -1,7 +1,7 @@
 //! Evaluation: per-point predictions of a model over a split, through the same
 //! unprojection (and optional kNN) the runtime uses, into a point-wise confusion matrix.
 
-pub mod metrics;
+pub use lidarseg_runtime::metrics;
 
 use lidarseg_runtime::class_table::{ClassTable, IGNORE_TARGET};
 use lidarseg_runtime::classes::TrainId;

@@ -5,6 +5,9 @@
 
 mod inspect;
 mod project;
+mod replay;
+mod report;
+mod serve;
 
 use clap::{Parser, Subcommand};
 
@@ -24,13 +27,22 @@ enum Command {
     /// Prints a bundle's manifest, classes, shapes, GFLOP and the state of its files, and
     /// loads its networks with tract; fails if anything would stop the runtime serving it.
     Inspect(inspect::InspectArgs),
+    /// Serves a bundle: scans in over iceoryx2, per-point labels out, until SIGINT/SIGTERM.
+    Serve(serve::ServeArgs),
+    /// Publishes a dataset sequence in real time as the vehicle would, receives the labels,
+    /// and prints latency percentiles and the running mIoU against the ground truth.
+    Replay(replay::ReplayArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     env_logger::init();
+    // iceoryx2 logs to stderr on its own; keep it to errors unless IOX2_LOG_LEVEL says more.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
     match &cli.command {
         Command::Project(args) => project::run(args),
         Command::Inspect(args) => inspect::run(args),
+        Command::Serve(args) => serve::run(args),
+        Command::Replay(args) => replay::run(args),
     }
 }

@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use lidarseg_runtime::classes::{DatasetClasses, Role, TrainId};
+use crate::classes::{DatasetClasses, Role, TrainId};
 
 /// Counts of (ground truth, prediction) pairs over train ids.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

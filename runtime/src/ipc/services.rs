@@ -1,0 +1,181 @@
+//! Opening the runtime's iceoryx2 services with the settings both sides must agree on
+//! (see [`super::wire`] for the table of services). The runtime and the vehicle-side
+//! programs (`replay`, the tests, a client in another language) all open them this way.
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+use crate::point::Point;
+
+use super::wire::{ClassesMessage, LabelsHeader, ScanHeader};
+
+/// The `scans` service.
+pub type ScanService = PortFactory<ipc::Service, [Point], ScanHeader>;
+/// The `labels` service.
+pub type LabelsService = PortFactory<ipc::Service, [u8], LabelsHeader>;
+/// The `classes` service.
+pub type ClassesService = PortFactory<ipc::Service, ClassesMessage, ()>;
+/// An event service (`scans/event`, `labels/event`).
+pub type EventService = EventFactory<ipc::Service>;
+
+/// Why a node, service or port could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// The iceoryx2 node could not be created.
+    #[error("cannot create the iceoryx2 node `{name}`: {reason}")]
+    Node {
+        /// The node name.
+        name: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// A service could not be opened or created, e.g. because another program opened it
+    /// with incompatible types or settings.
+    #[error("cannot open service `{service}`: {reason}")]
+    Service {
+        /// The service name.
+        service: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// A port could not be created.
+    #[error("cannot create a {port} on `{service}`: {reason}")]
+    Port {
+        /// The service name.
+        service: String,
+        /// `publisher`, `subscriber`, `notifier` or `listener`.
+        port: &'static str,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// Another runtime already publishes labels under this prefix.
+    #[error(
+        "another runtime already serves prefix `{prefix}` (its `{service}` publisher exists); stop it or choose another prefix"
+    )]
+    AlreadyServed {
+        /// The prefix.
+        prefix: String,
+        /// The labels service name.
+        service: String,
+    },
+}
+
+/// The service names under one prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceNames {
+    /// The prefix itself.
+    pub prefix: String,
+    /// `prefix/scans`.
+    pub scans: String,
+    /// `prefix/scans/event`.
+    pub scans_event: String,
+    /// `prefix/labels`.
+    pub labels: String,
+    /// `prefix/labels/event`.
+    pub labels_event: String,
+    /// `prefix/classes`.
+    pub classes: String,
+}
+
+impl ServiceNames {
+    /// The names under `prefix`.
+    pub fn new(prefix: &str) -> Self {
+        Self {
+            prefix: prefix.to_string(),
+            scans: format!("{prefix}/scans"),
+            scans_event: format!("{prefix}/scans/event"),
+            labels: format!("{prefix}/labels"),
+            labels_event: format!("{prefix}/labels/event"),
+            classes: format!("{prefix}/classes"),
+        }
+    }
+}
+
+/// Creates an iceoryx2 node named `name`.
+pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    let node_error = |reason: String| IpcError::Node {
+        name: name.to_string(),
+        reason,
+    };
+    let node_name: NodeName = name.try_into().map_err(|e| node_error(format!("{e:?}")))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .create::<ipc::Service>()
+        .map_err(|e| node_error(format!("{e:?}")))
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    name.try_into().map_err(|e| IpcError::Service {
+        service: name.to_string(),
+        reason: format!("invalid name: {e:?}"),
+    })
+}
+
+fn service_error(name: &str) -> impl FnOnce(String) -> IpcError + '_ {
+    move |reason| IpcError::Service {
+        service: name.to_string(),
+        reason,
+    }
+}
+
+/// `scans`: one publisher (the vehicle), newest sample only, overwritten when not taken.
+pub fn scans(node: &Node<ipc::Service>, names: &ServiceNames) -> Result<ScanService, IpcError> {
+    node.service_builder(&service_name(&names.scans)?)
+        .publish_subscribe::<[Point]>()
+        .user_header::<ScanHeader>()
+        .max_publishers(1)
+        .max_subscribers(4)
+        .subscriber_max_buffer_size(1)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| service_error(&names.scans)(format!("{e:?}")))
+}
+
+/// `labels`: one publisher (the runtime), newest sample only for each subscriber.
+pub fn labels(node: &Node<ipc::Service>, names: &ServiceNames) -> Result<LabelsService, IpcError> {
+    node.service_builder(&service_name(&names.labels)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<LabelsHeader>()
+        .max_publishers(1)
+        .max_subscribers(8)
+        .subscriber_max_buffer_size(2)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| service_error(&names.labels)(format!("{e:?}")))
+}
+
+/// `classes`: the served class table, kept (history 1) for late joiners.
+pub fn classes(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+) -> Result<ClassesService, IpcError> {
+    node.service_builder(&service_name(&names.classes)?)
+        .publish_subscribe::<ClassesMessage>()
+        .max_publishers(1)
+        .max_subscribers(8)
+        .subscriber_max_buffer_size(1)
+        .history_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| service_error(&names.classes)(format!("{e:?}")))
+}
+
+/// An event service used to wake the other side after a send.
+pub fn event(node: &Node<ipc::Service>, name: &str) -> Result<EventService, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(4)
+        .max_listeners(8)
+        .open_or_create()
+        .map_err(|e| service_error(name)(format!("{e:?}")))
+}
+
+/// Nanoseconds since the Unix epoch, the clock of `timestamp_ns` fields.
+pub fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}

@@ -1,0 +1,209 @@
+//! The runtime as a real process (`lidarseg serve`, spawned from the built binary) serving
+//! the committed default bundle over iceoryx2 shared memory to this test, which plays the
+//! vehicle: labels equal the in-process engine's, every scan ends as labels or a counted
+//! drop, malformed scans get error-flagged labels and serving goes on, and a second runtime
+//! on the same prefix is refused.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use lidarseg_runtime::Point;
+use lidarseg_runtime::bundle::open_full;
+use lidarseg_runtime::classes::DatasetClasses;
+use lidarseg_runtime::engine::segmenter::Segmenter;
+use lidarseg_runtime::ipc::services::ServiceNames;
+use lidarseg_runtime::ipc::vehicle::{LabelsReceiver, ScanSender};
+use lidarseg_runtime::ipc::wire::{ScanHeader, errors, flags};
+use lidarseg_runtime::knn::KnnRefiner;
+use lidarseg_runtime::runtime_config::RuntimeConfig;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn bundle() -> PathBuf {
+    repo().join("configs/bundles/synth-base")
+}
+
+/// `n` points spread over the HDL-64's field of view, 2-60 m away, deterministic.
+fn scan(n: usize, seed: u64) -> Vec<Point> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut next = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f32 / (1u64 << 53) as f32
+    };
+    (0..n)
+        .map(|_| {
+            let azimuth = next() * std::f32::consts::TAU;
+            let elevation = (next() * 26.0 - 24.0).to_radians();
+            let range = 2.0 + next() * 58.0;
+            Point {
+                x: range * elevation.cos() * azimuth.cos(),
+                y: range * elevation.cos() * azimuth.sin(),
+                z: range * elevation.sin() + 0.2 * (azimuth * 7.0).sin(),
+                remission: next(),
+            }
+        })
+        .collect()
+}
+
+/// A `lidarseg serve` process; killed when dropped.
+struct Runtime(Child);
+
+impl Drop for Runtime {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn_runtime(prefix: &str) -> (Runtime, String) {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lidarseg"))
+        .current_dir(repo())
+        .args(["serve", "--bundle"])
+        .arg(bundle())
+        .args(["--prefix", prefix])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    (Runtime(child), line)
+}
+
+fn in_process_engine() -> Segmenter {
+    let config = RuntimeConfig::load(&repo().join("configs/runtime.toml")).unwrap();
+    let classes = DatasetClasses::load(&repo().join(&config.classes)).unwrap();
+    let knn = config.knn.config().map(|k| KnnRefiner::new(k).unwrap());
+    let mut s = Segmenter::new(open_full(&bundle(), 1).unwrap(), knn, classes.ignore_id()).unwrap();
+    s.warm().unwrap();
+    s
+}
+
+#[test]
+fn a_real_runtime_process_serves_labels_over_shared_memory() {
+    let prefix = format!("lidarseg-e2e-{}", std::process::id());
+    let (_runtime, ready) = spawn_runtime(&prefix);
+    assert!(ready.starts_with("serving bundle `synth-base`"), "{ready}");
+    let names = ServiceNames::new(&prefix);
+    let mut engine = in_process_engine();
+    let max = engine.max_points();
+    let mut sender = ScanSender::new(&names, "e2e-vehicle", max + 8, 100).unwrap();
+    let receiver = LabelsReceiver::new(&names, "e2e-vehicle-rx").unwrap();
+    // Each labels message copied out, so the shared-memory sample goes back at once.
+    let next = |timeout: Duration| {
+        receiver
+            .receive(timeout)
+            .unwrap()
+            .map(|s| (*s.user_header(), s.payload().to_vec()))
+    };
+    let wait = Duration::from_secs(20);
+
+    // Ping-pong: each scan's labels equal the in-process engine's, one per point.
+    for seed in 0..5 {
+        let points = scan(20_000 + 1000 * seed as usize, seed);
+        let header = sender.send(&points, 3).unwrap();
+        let (h, labels) = next(wait).expect("labels within 20 s");
+        assert_eq!(h.sequence, header.sequence);
+        assert_eq!(h.timestamp_ns, header.timestamp_ns);
+        assert_eq!(h.flags & flags::ERROR, 0, "{h:?}");
+        assert_eq!(labels.len(), points.len());
+        assert_eq!(h.point_count as usize, points.len());
+        let mut want = vec![0u8; points.len()];
+        engine.process(&points, &mut want).unwrap();
+        assert_eq!(labels, want, "scan {seed}");
+    }
+    let classes = receiver
+        .classes()
+        .unwrap()
+        .expect("the class table is published");
+    assert_eq!(classes.count, 16);
+
+    // Malformed scans: error-flagged labels, and the runtime keeps serving.
+    let points = scan(1000, 9);
+    let lying = ScanHeader {
+        sequence: 105,
+        timestamp_ns: 1,
+        point_count: 999,
+        sensor_id: 3,
+    };
+    sender.send_with_header(&points, lying).unwrap();
+    let (h, labels) = next(wait).unwrap();
+    assert_eq!(h.error, errors::COUNT_MISMATCH);
+    assert_ne!(h.flags & flags::ERROR, 0);
+    assert!(labels.iter().all(|&l| l == 0));
+
+    let too_many = scan(max + 1, 10);
+    let header = ScanHeader {
+        sequence: 106,
+        timestamp_ns: 1,
+        point_count: too_many.len() as u32,
+        sensor_id: 3,
+    };
+    sender.send_with_header(&too_many, header).unwrap();
+    let (h, labels) = next(wait).unwrap();
+    assert_eq!(h.error, errors::TOO_MANY_POINTS);
+    assert!(labels.is_empty());
+
+    let invalid = vec![Point::new(f32::NAN, 0.0, 0.0, 0.0); 500];
+    let header = ScanHeader {
+        sequence: 107,
+        timestamp_ns: 1,
+        point_count: 500,
+        sensor_id: 3,
+    };
+    sender.send_with_header(&invalid, header).unwrap();
+    let (h, labels) = next(wait).unwrap();
+    assert_eq!(h.error, errors::NO_VALID_POINTS);
+    assert_eq!(labels.len(), 500);
+
+    // A burst far faster than the engine: only the newest scan waits, the overwritten ones
+    // are counted, and every scan ends as labels or as a counted drop.
+    let burst = 12u64;
+    let points = scan(20_000, 11);
+    let first = sender.send(&points, 3).unwrap().sequence;
+    for _ in 1..burst {
+        sender.send(&points, 3).unwrap();
+    }
+    let (mut labelled, mut dropped) = (0u64, 0u64);
+    while let Some((h, labels)) = next(Duration::from_secs(3)) {
+        assert!(h.sequence >= first && h.sequence < first + burst, "{h:?}");
+        labelled += 1;
+        dropped += u64::from(h.dropped_before);
+        assert_eq!(labels.len(), points.len());
+    }
+    assert_eq!(
+        labelled + dropped,
+        burst,
+        "{labelled} labelled, {dropped} dropped"
+    );
+    assert!(dropped > 0, "a burst of {burst} scans dropped none");
+}
+
+#[test]
+fn a_second_runtime_on_the_same_prefix_is_refused() {
+    let prefix = format!("lidarseg-e2e-twice-{}", std::process::id());
+    let (_first, ready) = spawn_runtime(&prefix);
+    assert!(ready.starts_with("serving"), "{ready}");
+    let out = Command::new(env!("CARGO_BIN_EXE_lidarseg"))
+        .current_dir(repo())
+        .args(["serve", "--bundle"])
+        .arg(bundle())
+        .args(["--prefix", &prefix])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!("another runtime already serves prefix `{prefix}`")),
+        "{err}"
+    );
+}
