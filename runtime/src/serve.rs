@@ -127,6 +127,18 @@ fn port_error<'a>(service: &'a str, port: &'static str) -> impl FnOnce(String) -
     }
 }
 
+/// A refused runtime-side publisher: the single slot being taken means another runtime
+/// serves the prefix.
+fn publisher_error(names: &ServiceNames, service: &str, e: PublisherCreateError) -> IpcError {
+    match e {
+        PublisherCreateError::ExceedsMaxSupportedPublishers => IpcError::AlreadyServed {
+            prefix: names.prefix.clone(),
+            service: service.to_string(),
+        },
+        other => port_error(service, "publisher")(format!("{other:?}")),
+    }
+}
+
 impl Server {
     /// Opens the services under `config.names`, warms `segmenter` and publishes its class
     /// table. Refused when another runtime serves the same prefix.
@@ -141,13 +153,7 @@ impl Server {
             .publisher_builder()
             .initial_max_slice_len(segmenter.max_points())
             .create()
-            .map_err(|e| match e {
-                PublisherCreateError::ExceedsMaxSupportedPublishers => IpcError::AlreadyServed {
-                    prefix: names.prefix.clone(),
-                    service: names.labels.clone(),
-                },
-                other => port_error(&names.labels, "publisher")(format!("{other:?}")),
-            })?;
+            .map_err(|e| publisher_error(names, &names.labels, e))?;
         let labels_event = services::event(&node, &names.labels_event)?
             .notifier_builder()
             .create()
@@ -164,13 +170,7 @@ impl Server {
         let classes = services::classes(&node, names)?
             .publisher_builder()
             .create()
-            .map_err(|e| match e {
-                PublisherCreateError::ExceedsMaxSupportedPublishers => IpcError::AlreadyServed {
-                    prefix: names.prefix.clone(),
-                    service: names.classes.clone(),
-                },
-                other => port_error(&names.classes, "publisher")(format!("{other:?}")),
-            })?;
+            .map_err(|e| publisher_error(names, &names.classes, e))?;
         segmenter.warm()?;
         let manifest = segmenter.manifest();
         let table = ClassesMessage::of(

@@ -114,6 +114,22 @@ pub fn run(args: &TrainBaseArgs) -> anyhow::Result<()> {
         anyhow::ensure!(epochs > 0, "--epochs must be at least 1");
         config.optim.epochs = epochs;
     }
+    let model = config
+        .model
+        .resolve()
+        .map_err(|e| e.in_file(&args.config))?;
+    let sensor = lidarseg_runtime::sensor::SensorConfig::load(&config.data.sensor)?;
+    let (h, w) = (sensor.image.height, sensor.image.width);
+    let dataset_classes = lidarseg_runtime::classes::DatasetClasses::load(&config.data.classes)?;
+    let classes = lidarseg_runtime::class_table::ClassTable::base(&dataset_classes).len();
+    println!(
+        "model: {:.3} M parameters; {:.3} GFLOP per {h} x {w} scan with a {classes}-class head (backbone {:.3}); training crops {h} x {}, batch {}",
+        model.num_params(classes) as f64 / 1e6,
+        model.flops(h, w, classes) as f64 / 1e9,
+        model.backbone_flops(h, w) as f64 / 1e9,
+        config.data.crop_width,
+        config.optim.batch_size
+    );
     let mut progress = Progress::new(config.optim.epochs);
     let summary = train_base(&config, &args.data, &args.out, args.resume, &mut progress)
         .with_context(|| format!("training into {}", args.out.display()))?;

@@ -30,7 +30,7 @@
 //! struct LabelsHeader { uint64_t sequence, timestamp_ns, age_ns;
 //!                       uint32_t bundle_version, point_count, flags, dropped_before;
 //!                       uint32_t stage_ns[6]; uint32_t error; uint32_t reserved;
-//!                       uint8_t bundle_id[32]; };                           /* 96 bytes */
+//!                       uint8_t bundle_id[32]; };                           /* 104 bytes */
 //! ```
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -236,7 +236,7 @@ mod tests {
         assert_eq!(size_of::<crate::Point>(), 16);
         assert_eq!(size_of::<ScanHeader>(), 24);
         assert_eq!(align_of::<ScanHeader>(), 8);
-        assert_eq!(size_of::<LabelsHeader>(), 96);
+        assert_eq!(size_of::<LabelsHeader>(), 104);
         assert_eq!(size_of::<WireClass>(), 36);
         assert_eq!(
             size_of::<ClassesMessage>(),
