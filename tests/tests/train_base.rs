@@ -194,10 +194,8 @@ fn reloaded_checkpoint_reproduces_the_trained_model() {
     };
     let manifest = export_run(&run, &bundle, &options).unwrap();
     assert_eq!(manifest.bundle.id, "run");
-    assert_eq!(
-        manifest.training.metrics["miou_base"],
-        summary.scores.miou_base
-    );
+    // Through eval.json (serde_json parses floats to within an ulp) into the manifest.
+    assert!((manifest.training.metrics["miou_base"] - summary.scores.miou_base).abs() < 1e-9);
     let loaded = lidarseg_runtime::bundle::open_full(&bundle, 1).unwrap();
     assert_eq!(loaded.head.output_shape(), &[1, 16, 16, 256]);
     let err = export_run(&run, &bundle, &options).unwrap_err();
