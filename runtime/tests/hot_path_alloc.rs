@@ -1,0 +1,109 @@
+//! The hot path allocates nothing in our code: after warm-up, 100 scans through the
+//! [`Segmenter`] make exactly as many heap allocations as 100 runs of its two tract networks
+//! alone (tract allocates its intermediate tensors inside each run; that count is reported).
+//! Counted by a global allocator wrapper, on this thread only.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::Path;
+
+use lidarseg_runtime::Point;
+use lidarseg_runtime::bundle::open_full;
+use lidarseg_runtime::classes::DatasetClasses;
+use lidarseg_runtime::engine::segmenter::Segmenter;
+use lidarseg_runtime::knn::{KnnConfig, KnnRefiner};
+use tract_onnx::prelude::*;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards every call to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(Cell::get)
+}
+
+fn scan(n: usize) -> Vec<Point> {
+    (0..n)
+        .map(|i| {
+            let a = i as f32 * 0.0123;
+            let r = 5.0 + (i % 97) as f32 * 0.4;
+            Point::new(r * a.cos(), r * a.sin(), -1.5 + (i % 13) as f32 * 0.2, 0.3)
+        })
+        .collect()
+}
+
+#[test]
+fn a_hundred_scans_allocate_only_inside_tract() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let bundle = root.join("configs/bundles/synth-base");
+    let classes = DatasetClasses::load(&root.join("configs/semantic-kitti.toml")).unwrap();
+    let knn = KnnRefiner::new(KnnConfig::default()).unwrap();
+    let mut segmenter = Segmenter::new(
+        open_full(&bundle, 1).unwrap(),
+        Some(knn),
+        classes.ignore_id(),
+    )
+    .unwrap();
+    segmenter.warm().unwrap();
+    let points = scan(100_000);
+    let mut labels = vec![0u8; points.len()];
+    for _ in 0..2 {
+        segmenter.process(&points, &mut labels).unwrap();
+    }
+    let runs = 100;
+    let before = allocations();
+    for _ in 0..runs {
+        segmenter.process(&points, &mut labels).unwrap();
+    }
+    let in_process = allocations() - before;
+
+    // The same two networks alone, on an input tensor made beforehand.
+    let mut networks = open_full(&bundle, 1).unwrap();
+    let image = networks.manifest.sensor.image;
+    let input: Arc<Tensor> =
+        Arc::new(Tensor::zero::<f32>(&[1, 5, image.height, image.width]).unwrap());
+    for _ in 0..2 {
+        let f = networks
+            .backbone
+            .run(TValue::from_const(input.clone()))
+            .unwrap();
+        networks.head.run(f).unwrap();
+    }
+    let before = allocations();
+    for _ in 0..runs {
+        let f = networks
+            .backbone
+            .run(TValue::from_const(input.clone()))
+            .unwrap();
+        networks.head.run(f).unwrap();
+    }
+    let in_tract = allocations() - before;
+    println!(
+        "{runs} scans: {in_process} allocations through the segmenter, {in_tract} in tract's runs alone ({} per run)",
+        in_tract / runs
+    );
+    assert_eq!(in_process, in_tract, "our code allocated on the hot path");
+}
