@@ -15,7 +15,7 @@ use lidarseg_runtime::classes::DatasetClasses;
 use lidarseg_runtime::engine::segmenter::Segmenter;
 use lidarseg_runtime::ipc::services::ServiceNames;
 use lidarseg_runtime::ipc::vehicle::{LabelsReceiver, ScanSender};
-use lidarseg_runtime::ipc::wire::{ScanHeader, errors, flags};
+use lidarseg_runtime::ipc::wire::{ScanHeader, errors, flags, stage};
 use lidarseg_runtime::knn::KnnRefiner;
 use lidarseg_runtime::runtime_config::RuntimeConfig;
 
@@ -205,5 +205,78 @@ fn a_second_runtime_on_the_same_prefix_is_refused() {
     assert!(
         err.contains(&format!("another runtime already serves prefix `{prefix}`")),
         "{err}"
+    );
+}
+
+#[test]
+fn overload_keeps_only_the_newest_scan_waiting() {
+    let prefix = format!("lidarseg-e2e-overload-{}", std::process::id());
+    let (_runtime, ready) = spawn_runtime(&prefix);
+    assert!(ready.starts_with("serving"), "{ready}");
+    let names = ServiceNames::new(&prefix);
+    let mut sender = ScanSender::new(&names, "overload-vehicle", 40_000, 0).unwrap();
+    let receiver = LabelsReceiver::new(&names, "overload-vehicle-rx").unwrap();
+    let points = scan(30_000, 21);
+
+    // The engine's processing period, from a few scans sent one at a time.
+    let mut totals = Vec::new();
+    for _ in 0..4 {
+        sender.send(&points, 1).unwrap();
+        let labels = receiver.receive(Duration::from_secs(20)).unwrap().unwrap();
+        totals.push(labels.user_header().stage_ns[stage::TOTAL]);
+    }
+    totals.sort_unstable();
+    let period = Duration::from_nanos(u64::from(totals[totals.len() / 2]));
+
+    // Publish three times faster than that.
+    let sent = 30u64;
+    let first = sender.send(&points, 1).unwrap().sequence;
+    let mut labelled = Vec::new();
+    for _ in 1..sent {
+        let due = std::time::Instant::now() + period / 3;
+        loop {
+            let left = due.saturating_duration_since(std::time::Instant::now());
+            if left < Duration::from_millis(1) {
+                break;
+            }
+            if let Some(l) = receiver.receive(left).unwrap() {
+                labelled.push(*l.user_header());
+            }
+        }
+        sender.send(&points, 1).unwrap();
+    }
+    while let Some(l) = receiver.receive(Duration::from_secs(3)).unwrap() {
+        labelled.push(*l.user_header());
+    }
+    let ours: Vec<_> = labelled.iter().filter(|h| h.sequence >= first).collect();
+    let dropped: u64 = ours.iter().map(|h| u64::from(h.dropped_before)).sum();
+    assert_eq!(
+        ours.len() as u64 + dropped,
+        sent,
+        "every scan is labelled or a counted drop"
+    );
+    // At 3x the engine's rate about two thirds are overwritten; ask for a third.
+    assert!(
+        dropped * 3 >= sent,
+        "at 3x the engine's rate scans must be dropped, not queued: {dropped} of {sent}"
+    );
+    // Only the newest scan waits: none is older at processing start than one processing
+    // period (plus a quarter for the wake-up and the sender's own pacing).
+    let max_total = ours
+        .iter()
+        .map(|h| h.stage_ns[stage::TOTAL])
+        .max()
+        .unwrap_or(0);
+    for h in &ours {
+        assert!(
+            h.age_ns as f64 <= 1.25 * f64::from(max_total),
+            "scan {} waited {} ns, a processing period is up to {max_total} ns",
+            h.sequence,
+            h.age_ns
+        );
+    }
+    println!(
+        "overload: period {period:?}, {} of {sent} labelled, {dropped} dropped",
+        ours.len()
     );
 }

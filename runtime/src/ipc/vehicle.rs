@@ -3,7 +3,7 @@
 //! the tests and any Rust client use these; clients in other languages follow
 //! [`super::wire`].
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -178,13 +178,21 @@ impl LabelsReceiver {
 
     /// The next labels message, waiting at most `timeout` for one.
     pub fn receive(&self, timeout: Duration) -> Result<Option<LabelsSample>, VehicleError> {
-        if let Some(s) = self.try_receive()? {
-            return Ok(Some(s));
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.try_receive()? {
+                return Ok(Some(s));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            // A wake-up may be left over from a sample already taken: wait again until the
+            // deadline rather than report nothing early.
+            self.listener
+                .timed_wait(|_| {}, left)
+                .map_err(|e| transfer("waiting for labels")(format!("{e:?}")))?;
         }
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map_err(|e| transfer("waiting for labels")(format!("{e:?}")))?;
-        self.try_receive()
     }
 
     /// The next labels message if one is waiting.
