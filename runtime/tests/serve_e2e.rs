@@ -280,3 +280,100 @@ fn overload_keeps_only_the_newest_scan_waiting() {
         ours.len()
     );
 }
+
+#[test]
+fn a_killed_runtime_is_replaced_and_the_vehicle_side_reconnects() {
+    let prefix = format!("lidarseg-e2e-kill-{}", std::process::id());
+    let names = ServiceNames::new(&prefix);
+    let (mut first, ready) = spawn_runtime(&prefix);
+    assert!(ready.starts_with("serving"), "{ready}");
+    let mut sender = ScanSender::new(&names, "kill-vehicle", 40_000, 0).unwrap();
+    let receiver = LabelsReceiver::new(&names, "kill-vehicle-rx").unwrap();
+    let points = scan(10_000, 31);
+    let wait = Duration::from_secs(20);
+    sender.send(&points, 1).unwrap();
+    assert!(receiver.receive(wait).unwrap().is_some());
+
+    // kill -9: no clean-up runs in the runtime; its ports are left behind as a dead node.
+    first.0.kill().unwrap();
+    first.0.wait().unwrap();
+    let (_second, ready) = spawn_runtime(&prefix);
+    assert!(
+        ready.starts_with("serving"),
+        "the restarted runtime: {ready}"
+    );
+    // The same vehicle-side ports reach the new runtime.
+    let mut answered = false;
+    for _ in 0..5 {
+        let sent = sender.send(&points, 1).unwrap();
+        if let Some(labels) = receiver.receive(Duration::from_secs(10)).unwrap() {
+            assert_eq!(labels.user_header().sequence, sent.sequence);
+            assert_eq!(labels.payload().len(), points.len());
+            answered = true;
+            break;
+        }
+    }
+    assert!(
+        answered,
+        "the vehicle got no labels from the restarted runtime"
+    );
+}
+
+/// Not a test on its own: the publisher process of
+/// `a_killed_publisher_is_replaced_and_serving_resumes`, started from this test binary with
+/// `E2E_PUBLISHER_PREFIX` set; publishes a scan every 50 ms until killed.
+#[test]
+#[ignore = "helper process, started by another test"]
+fn publisher_process() {
+    let Ok(prefix) = std::env::var("E2E_PUBLISHER_PREFIX") else {
+        return;
+    };
+    let names = ServiceNames::new(&prefix);
+    let mut sender = ScanSender::new(&names, "e2e-publisher", 40_000, 0).unwrap();
+    let points = scan(10_000, 41);
+    loop {
+        sender.send(&points, 2).unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn spawn_publisher(prefix: &str) -> Runtime {
+    let child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "publisher_process", "--ignored", "--nocapture"])
+        .env("E2E_PUBLISHER_PREFIX", prefix)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    Runtime(child)
+}
+
+#[test]
+fn a_killed_publisher_is_replaced_and_serving_resumes() {
+    let prefix = format!("lidarseg-e2e-pubkill-{}", std::process::id());
+    let names = ServiceNames::new(&prefix);
+    let (_runtime, ready) = spawn_runtime(&prefix);
+    assert!(ready.starts_with("serving"), "{ready}");
+    let receiver = LabelsReceiver::new(&names, "pubkill-rx").unwrap();
+    let labels_within = |seconds: u64| {
+        let deadline = std::time::Instant::now() + Duration::from_secs(seconds);
+        let mut n = 0;
+        while std::time::Instant::now() < deadline && n < 3 {
+            if receiver.receive(Duration::from_secs(1)).unwrap().is_some() {
+                n += 1;
+            }
+        }
+        n
+    };
+    let mut first = spawn_publisher(&prefix);
+    assert_eq!(labels_within(30), 3, "labels from the first publisher");
+    // kill -9 mid-stream, then a new publisher process takes its place.
+    first.0.kill().unwrap();
+    first.0.wait().unwrap();
+    let _second = spawn_publisher(&prefix);
+    assert_eq!(
+        labels_within(30),
+        3,
+        "labels after the publisher was replaced"
+    );
+}
