@@ -3,6 +3,9 @@
 //! label. Occluded points thereby take the label of the point in front of them; the kNN
 //! refinement in [`crate::knn`] corrects that.
 
+use crate::class_table::IGNORE_TARGET;
+use crate::classes::TrainId;
+use crate::knn::KnnRefiner;
 use crate::projection::{EMPTY, RangeProjector};
 
 /// Writes into `out[i]` the label of point `i` of the last projected scan, read from
@@ -19,6 +22,39 @@ pub fn unproject(projector: &RangeProjector, pixel_labels: &[u8], ignore: u8, ou
         } else {
             pixel_labels[pixel as usize]
         };
+    }
+}
+
+/// Writes into `out[..n]` the train id of each of the `n` points of the last projected scan,
+/// given the per-pixel output channels `pixel_channels`: refined by `knn` when given, else by
+/// plain unprojection, then looked up in `channel_to_train`. Votes run on channels, so
+/// "background" is a class like any other; skipped points and unknown channels get `ignore`.
+/// `scratch` (at least `n` long) holds the per-point channels.
+///
+/// This is how the runtime labels points and how export evaluates them: one implementation.
+///
+/// # Panics
+/// If `pixel_channels` is shorter than the image or `scratch` / `out` shorter than the scan.
+pub fn label_points(
+    projector: &RangeProjector,
+    pixel_channels: &[u8],
+    knn: Option<&KnnRefiner>,
+    channel_to_train: &[TrainId],
+    ignore: TrainId,
+    scratch: &mut [u8],
+    out: &mut [TrainId],
+) {
+    let n = projector.num_points();
+    let channels = &mut scratch[..n];
+    match knn {
+        Some(knn) => knn.refine(projector, pixel_channels, IGNORE_TARGET, channels),
+        None => unproject(projector, pixel_channels, IGNORE_TARGET, channels),
+    }
+    for (label, &c) in out[..n].iter_mut().zip(channels.iter()) {
+        *label = channel_to_train
+            .get(usize::from(c))
+            .copied()
+            .unwrap_or(ignore);
     }
 }
 

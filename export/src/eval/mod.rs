@@ -7,7 +7,7 @@ use lidarseg_runtime::class_table::{ClassTable, IGNORE_TARGET};
 use lidarseg_runtime::classes::TrainId;
 use lidarseg_runtime::dataset::Frame;
 use lidarseg_runtime::knn::KnnRefiner;
-use lidarseg_runtime::unprojection::unproject;
+use lidarseg_runtime::unprojection::label_points;
 
 use crate::dataset::sample::{SampleBuilder, SampleError};
 use metrics::ConfusionMatrix;
@@ -89,30 +89,17 @@ impl Evaluator<'_> {
                     scan: frame.scan.clone(),
                     reason,
                 })?;
-            // Votes run on channels, so "background" is a class like any other; skipped
-            // points get IGNORE_TARGET and are published as the ignore id.
             point_channels.resize(truth.len(), IGNORE_TARGET);
-            match self.knn {
-                Some(knn) => knn.refine(
-                    projector,
-                    &pixel_channels,
-                    IGNORE_TARGET,
-                    &mut point_channels,
-                ),
-                None => unproject(
-                    projector,
-                    &pixel_channels,
-                    IGNORE_TARGET,
-                    &mut point_channels,
-                ),
-            }
-            predicted.clear();
-            predicted.extend(point_channels.iter().map(|&c| {
-                channel_to_train
-                    .get(usize::from(c))
-                    .copied()
-                    .unwrap_or(self.ignore)
-            }));
+            predicted.resize(truth.len(), self.ignore);
+            label_points(
+                projector,
+                &pixel_channels,
+                self.knn,
+                &channel_to_train,
+                self.ignore,
+                &mut point_channels,
+                &mut predicted,
+            );
             matrix.add(&truth, &predicted);
             on_frame();
         }

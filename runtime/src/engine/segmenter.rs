@@ -19,7 +19,7 @@ use crate::classes::TrainId;
 use crate::knn::KnnRefiner;
 use crate::point::Point;
 use crate::projection::{CHANNELS, ProjectionError, ProjectionStats, RangeProjector};
-use crate::unprojection::unproject;
+use crate::unprojection::label_points;
 
 use super::network::{Network, NetworkError};
 
@@ -125,6 +125,11 @@ impl Segmenter {
         &self.manifest
     }
 
+    /// The train id published for background and for skipped points.
+    pub fn ignore(&self) -> TrainId {
+        self.ignore
+    }
+
     /// The most points a scan may have.
     pub fn max_points(&self) -> usize {
         self.manifest.sensor.max_points
@@ -163,29 +168,15 @@ impl Segmenter {
         let t3 = Instant::now();
         self.argmax(&logits)?;
         drop(logits);
-        let n = points.len();
-        let channels = &mut self.point_channels[..n];
-        match &self.knn {
-            Some(knn) => knn.refine(
-                &self.projector,
-                &self.pixel_channels,
-                IGNORE_TARGET,
-                channels,
-            ),
-            None => unproject(
-                &self.projector,
-                &self.pixel_channels,
-                IGNORE_TARGET,
-                channels,
-            ),
-        }
-        for (label, &c) in labels[..n].iter_mut().zip(channels.iter()) {
-            *label = self
-                .channel_to_train
-                .get(usize::from(c))
-                .copied()
-                .unwrap_or(self.ignore);
-        }
+        label_points(
+            &self.projector,
+            &self.pixel_channels,
+            self.knn.as_ref(),
+            &self.channel_to_train,
+            self.ignore,
+            &mut self.point_channels,
+            labels,
+        );
         let t4 = Instant::now();
         Ok(ScanOutcome {
             projection,
