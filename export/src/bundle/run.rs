@@ -4,15 +4,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use lidarseg_runtime::bundle::manifest::{BundleKind, Manifest, TrainingInfo};
-use lidarseg_runtime::class_table::ClassTable;
 use lidarseg_runtime::config::ConfigError;
 use lidarseg_runtime::sensor::SensorConfig;
 
 use crate::eval::metrics::Scores;
-use crate::model::ModelConfig;
-use crate::train::base::DataStats;
-use crate::train::checkpoint::{CheckpointError, RunDir, load_model, read_toml};
-use crate::train::config::TrainConfig;
+use crate::train::checkpoint::{CheckpointError, SavedRun};
 use crate::train::device::inference_device;
 
 use super::build::{BuildError, BundleMeta, build_bundle};
@@ -80,19 +76,8 @@ pub fn export_run(
     out: &Path,
     options: &ExportOptions,
 ) -> Result<Manifest, ExportError> {
-    let dir = RunDir::open(run)?;
-    let config: TrainConfig = read_toml(&dir.path("config.toml"))?;
-    let model_config: ModelConfig = read_toml(&dir.path("model.toml"))?;
-    let classes: ClassTable = read_toml(&dir.path("classes.toml"))?;
-    let stats: DataStats = read_toml(&dir.path("data_stats.toml"))?;
-    let sensor = SensorConfig::load(&config.data.sensor)?;
-    let state = dir.state()?;
-    let model = load_model(
-        &dir.path(&state.model),
-        &model_config,
-        &[classes.len()],
-        &inference_device(),
-    )?;
+    let saved = SavedRun::load(run, &inference_device())?;
+    let sensor = SensorConfig::load(&saved.config.data.sensor)?;
     let id = options.id.clone().unwrap_or_else(|| {
         run.file_name().map_or_else(
             || "bundle".to_string(),
@@ -103,17 +88,17 @@ pub fn export_run(
         id,
         version: options.version,
         sensor,
-        normalization: stats.normalization,
-        classes,
+        normalization: saved.stats.normalization,
+        classes: saved.classes,
         training: TrainingInfo {
             method: "base".to_string(),
             shots: 0,
-            seed: config.seed,
-            run: format!("{} (epoch {})", run.display(), state.epochs_done),
-            metrics: run_metrics(&dir.path("eval.json"))?,
+            seed: saved.config.seed,
+            run: format!("{} (epoch {})", run.display(), saved.state.epochs_done),
+            metrics: run_metrics(&saved.dir.path("eval.json"))?,
         },
     };
-    let built = build_bundle(&model, &model_config, meta, options.kind)?;
+    let built = build_bundle(&saved.model, &saved.model_config, meta, options.kind)?;
     write_bundle_dir(out, &built.files)?;
     Ok(built.manifest)
 }

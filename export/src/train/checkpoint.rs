@@ -10,8 +10,11 @@ use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device};
 use serde::{Deserialize, Serialize};
 
+use lidarseg_runtime::class_table::ClassTable;
 use lidarseg_runtime::scanfile::write_atomic;
 
+use super::base::DataStats;
+use super::config::TrainConfig;
 use crate::model::{ModelConfig, SegmentationModel};
 
 /// Why a run directory could not be read or written.
@@ -185,6 +188,52 @@ pub fn load_model(
     model
         .try_load_record(record)
         .map_err(|e| record_error(format!("{e:?}")))
+}
+
+/// A finished (or interrupted) run as its directory holds it: the config, model shape,
+/// class table and data statistics it was trained with, and its latest checkpoint loaded.
+pub struct SavedRun {
+    /// The run directory.
+    pub dir: RunDir,
+    /// The training config.
+    pub config: TrainConfig,
+    /// The network's shape.
+    pub model_config: ModelConfig,
+    /// The model's output channels.
+    pub classes: ClassTable,
+    /// Normalisation and class weights of the training data.
+    pub stats: DataStats,
+    /// Where the run stands.
+    pub state: RunState,
+    /// The latest checkpoint's weights.
+    pub model: SegmentationModel,
+}
+
+impl SavedRun {
+    /// Reads the run at `root` and loads its latest checkpoint onto `device`.
+    pub fn load(root: &Path, device: &Device) -> Result<Self, CheckpointError> {
+        let dir = RunDir::open(root)?;
+        let config: TrainConfig = read_toml(&dir.path("config.toml"))?;
+        let model_config: ModelConfig = read_toml(&dir.path("model.toml"))?;
+        let classes: ClassTable = read_toml(&dir.path("classes.toml"))?;
+        let stats: DataStats = read_toml(&dir.path("data_stats.toml"))?;
+        let state = dir.state()?;
+        let model = load_model(
+            &dir.path(&state.model),
+            &model_config,
+            &[classes.len()],
+            device,
+        )?;
+        Ok(Self {
+            dir,
+            config,
+            model_config,
+            classes,
+            stats,
+            state,
+            model,
+        })
+    }
 }
 
 /// Loads optimiser state from `path` into `optim`.

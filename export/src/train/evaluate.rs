@@ -3,15 +3,11 @@
 
 use std::path::Path;
 
-use lidarseg_runtime::class_table::ClassTable;
 use lidarseg_runtime::classes::SplitName;
 use lidarseg_runtime::dataset::Frame;
 
-use super::base::{
-    DataStats, TrainError, TrainObserver, knn_refiner, prepare, present_frames, score,
-};
-use super::checkpoint::{RunDir, load_model, read_toml};
-use super::config::TrainConfig;
+use super::base::{TrainError, TrainObserver, knn_refiner, prepare, present_frames, score};
+use super::checkpoint::SavedRun;
 use super::device::inference_device;
 use crate::eval::metrics::Scores;
 
@@ -23,21 +19,12 @@ pub fn evaluate_run(
     knn: bool,
     observer: &mut dyn TrainObserver,
 ) -> Result<Scores, TrainError> {
-    let dir = RunDir::open(run)?;
-    let config: TrainConfig = read_toml(&dir.path("config.toml"))?;
-    let stats: DataStats = read_toml(&dir.path("data_stats.toml"))?;
-    let table: ClassTable = read_toml(&dir.path("classes.toml"))?;
-    let prepared = prepare(&config, data)?;
-    let state = dir.state()?;
-    let model = load_model(
-        &dir.path(&state.model),
-        &prepared.model,
-        &[table.len()],
-        &inference_device(),
-    )?;
+    let saved = SavedRun::load(run, &inference_device())?;
+    let prepared = prepare(&saved.config, data)?;
     let frames: Vec<&Frame> = present_frames(&prepared, split, data)?;
     let refiner = knn_refiner(knn)?;
-    let evaluator = prepared.evaluator(&table, refiner.as_ref());
-    let source = prepared.source(stats.normalization, &table, config.data.novel_as.policy());
-    score(&model, &source, &evaluator, &frames, 1, observer)
+    let evaluator = prepared.evaluator(&saved.classes, refiner.as_ref());
+    let policy = saved.config.data.novel_as.policy();
+    let source = prepared.source(saved.stats.normalization, &saved.classes, policy);
+    score(&saved.model, &source, &evaluator, &frames, 1, observer)
 }
