@@ -25,7 +25,7 @@ use iceoryx2::sample::Sample;
 use iceoryx2::waitset::WaitSetRunResult;
 
 use crate::engine::segmenter::{SegmentError, Segmenter};
-use crate::ipc::services::{self, IpcError, ServiceNames, now_ns};
+use crate::ipc::services::{self, IpcError, ServiceNames, now_ns, port_error};
 use crate::ipc::wire::{ClassesMessage, LabelsHeader, ScanHeader, errors, fixed_str, flags, stage};
 use crate::point::Point;
 use crate::stats::Histogram;
@@ -103,8 +103,6 @@ struct Core {
     stats: ServeStats,
     last_sequence: Option<u64>,
     budget_ns: u64,
-    max_points: usize,
-    ignore: u8,
     bundle_id: [u8; 32],
     bundle_version: u32,
 }
@@ -119,14 +117,6 @@ pub struct Server {
     config: ServeConfig,
 }
 
-fn port_error<'a>(service: &'a str, port: &'static str) -> impl FnOnce(String) -> IpcError + 'a {
-    move |reason| IpcError::Port {
-        service: service.to_string(),
-        port,
-        reason,
-    }
-}
-
 /// A refused runtime-side publisher: the single slot being taken means another runtime
 /// serves the prefix.
 fn publisher_error(names: &ServiceNames, service: &str, e: PublisherCreateError) -> IpcError {
@@ -135,18 +125,14 @@ fn publisher_error(names: &ServiceNames, service: &str, e: PublisherCreateError)
             prefix: names.prefix.clone(),
             service: service.to_string(),
         },
-        other => port_error(service, "publisher")(format!("{other:?}")),
+        other => port_error(service, "publisher", other),
     }
 }
 
 impl Server {
     /// Opens the services under `config.names`, warms `segmenter` and publishes its class
     /// table. Refused when another runtime serves the same prefix.
-    pub fn new(
-        mut segmenter: Segmenter,
-        ignore: u8,
-        config: ServeConfig,
-    ) -> Result<Self, ServeError> {
+    pub fn new(mut segmenter: Segmenter, config: ServeConfig) -> Result<Self, ServeError> {
         let names = &config.names;
         let node = services::node(&format!("lidarseg-runtime-{}", std::process::id()))?;
         let labels = services::labels(&node, names)?
@@ -157,16 +143,16 @@ impl Server {
         let labels_event = services::event(&node, &names.labels_event)?
             .notifier_builder()
             .create()
-            .map_err(|e| port_error(&names.labels_event, "notifier")(format!("{e:?}")))?;
+            .map_err(|e| port_error(&names.labels_event, "notifier", e))?;
         let scans = services::scans(&node, names)?
             .subscriber_builder()
             .buffer_size(1)
             .create()
-            .map_err(|e| port_error(&names.scans, "subscriber")(format!("{e:?}")))?;
+            .map_err(|e| port_error(&names.scans, "subscriber", e))?;
         let scans_event = services::event(&node, &names.scans_event)?
             .listener_builder()
             .create()
-            .map_err(|e| port_error(&names.scans_event, "listener")(format!("{e:?}")))?;
+            .map_err(|e| port_error(&names.scans_event, "listener", e))?;
         let classes = services::classes(&node, names)?
             .publisher_builder()
             .create()
@@ -181,11 +167,10 @@ impl Server {
         .ok_or(ServeError::TooManyClasses(manifest.classes.len()))?;
         classes
             .send_copy(table)
-            .map_err(|e| port_error(&names.classes, "publisher")(format!("{e:?}")))?;
+            .map_err(|e| port_error(&names.classes, "publisher", e))?;
         let core = Core {
             bundle_id: fixed_str(&manifest.bundle.id),
             bundle_version: manifest.bundle.version,
-            max_points: segmenter.max_points(),
             budget_ns: u64::try_from(config.budget.as_nanos()).unwrap_or(u64::MAX),
             segmenter,
             labels,
@@ -195,7 +180,6 @@ impl Server {
                 ..ServeStats::default()
             },
             last_sequence: None,
-            ignore,
         };
         Ok(Self {
             node,
@@ -222,16 +206,15 @@ impl Server {
             core,
             config,
         } = self;
-        let wait_error = |e: String| ServeError::Wait(e);
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
-            .map_err(|e| wait_error(format!("{e:?}")))?;
+            .map_err(|e| ServeError::Wait(format!("{e:?}")))?;
         let scan_guard = waitset
             .attach_deadline(&*scans_event, config.silence)
-            .map_err(|e| wait_error(format!("{e:?}")))?;
+            .map_err(|e| ServeError::Wait(format!("{e:?}")))?;
         let tick = waitset
             .attach_interval(Duration::from_millis(500))
-            .map_err(|e| wait_error(format!("{e:?}")))?;
+            .map_err(|e| ServeError::Wait(format!("{e:?}")))?;
         let mut stop = None;
         let mut silent = false;
         let on_event = |id: WaitSetAttachmentId<ipc::Service>| {
@@ -269,7 +252,7 @@ impl Server {
         };
         let result = waitset
             .wait_and_process(on_event)
-            .map_err(|e| wait_error(format!("{e:?}")))?;
+            .map_err(|e| ServeError::Wait(format!("{e:?}")))?;
         Ok(stop.unwrap_or(match result {
             WaitSetRunResult::StopRequest => StopReason::ScanLimit,
             _ => StopReason::Signal,
@@ -295,7 +278,7 @@ impl Core {
         let age_ns = now_ns().saturating_sub(header.timestamp_ns);
         let (mut error, count) = if header.point_count as usize != n {
             (errors::COUNT_MISMATCH, n)
-        } else if n > self.max_points {
+        } else if n > self.segmenter.max_points() {
             (errors::TOO_MANY_POINTS, 0)
         } else {
             (errors::NONE, n)
@@ -318,7 +301,7 @@ impl Core {
         }
         let mut bits = 0;
         if error != errors::NONE {
-            out.payload_mut().fill(self.ignore);
+            out.payload_mut().fill(self.segmenter.ignore());
             self.stats.errors += 1;
             bits |= flags::ERROR;
         }

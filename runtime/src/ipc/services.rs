@@ -61,6 +61,15 @@ pub enum IpcError {
     },
 }
 
+/// An [`IpcError::Port`] for `port` on `service`, with iceoryx2's error `e`.
+pub fn port_error(service: &str, port: &'static str, e: impl std::fmt::Debug) -> IpcError {
+    IpcError::Port {
+        service: service.to_string(),
+        port,
+        reason: format!("{e:?}"),
+    }
+}
+
 /// The service names under one prefix.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceNames {

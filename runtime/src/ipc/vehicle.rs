@@ -14,7 +14,7 @@ use iceoryx2::sample::Sample;
 
 use crate::point::Point;
 
-use super::services::{self, IpcError, ServiceNames, now_ns};
+use super::services::{self, IpcError, ServiceNames, now_ns, port_error};
 use super::wire::{ClassesMessage, LabelsHeader, ScanHeader};
 
 /// Why a scan could not be sent or labels not received.
@@ -68,19 +68,11 @@ impl ScanSender {
             .publisher_builder()
             .initial_max_slice_len(max_points.max(1))
             .create()
-            .map_err(|e| IpcError::Port {
-                service: names.scans.clone(),
-                port: "publisher",
-                reason: format!("{e:?}"),
-            })?;
+            .map_err(|e| port_error(&names.scans, "publisher", e))?;
         let notifier = services::event(&node, &names.scans_event)?
             .notifier_builder()
             .create()
-            .map_err(|e| IpcError::Port {
-                service: names.scans_event.clone(),
-                port: "notifier",
-                reason: format!("{e:?}"),
-            })?;
+            .map_err(|e| port_error(&names.scans_event, "notifier", e))?;
         Ok(Self {
             _node: node,
             publisher,
@@ -147,27 +139,19 @@ impl LabelsReceiver {
     /// A receiver under `names`, its node named `node_name`.
     pub fn new(names: &ServiceNames, node_name: &str) -> Result<Self, VehicleError> {
         let node = services::node(node_name)?;
-        let port = |service: &str, port: &'static str| {
-            let service = service.to_string();
-            move |e: String| IpcError::Port {
-                service,
-                port,
-                reason: e,
-            }
-        };
         let subscriber = services::labels(&node, names)?
             .subscriber_builder()
             .buffer_size(2)
             .create()
-            .map_err(|e| port(&names.labels, "subscriber")(format!("{e:?}")))?;
+            .map_err(|e| port_error(&names.labels, "subscriber", e))?;
         let listener = services::event(&node, &names.labels_event)?
             .listener_builder()
             .create()
-            .map_err(|e| port(&names.labels_event, "listener")(format!("{e:?}")))?;
+            .map_err(|e| port_error(&names.labels_event, "listener", e))?;
         let classes = services::classes(&node, names)?
             .subscriber_builder()
             .create()
-            .map_err(|e| port(&names.classes, "subscriber")(format!("{e:?}")))?;
+            .map_err(|e| port_error(&names.classes, "subscriber", e))?;
         Ok(Self {
             _node: node,
             subscriber,

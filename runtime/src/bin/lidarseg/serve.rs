@@ -59,7 +59,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         silence: config.silence(),
         max_scans: args.max_scans,
     };
-    let mut server = Server::new(segmenter, ignore, serve)
+    let mut server = Server::new(segmenter, serve)
         .with_context(|| format!("serving {}", args.bundle.display()))?;
     println!(
         "serving bundle `{}` version {} ({} classes, sensor `{}`) on `{}/scans`, budget {:.0} ms",
