@@ -1,7 +1,7 @@
 //! # lidarseg-export
 //!
 //! The offline half of lidarseg: synthetic SemanticKITTI data ([`synth`]), dataset statistics
-//! ([`stats`]) and pictures of scans ([`render`]); training samples ([`dataset`]), the
+//! ([`stats`]; pictures of scans are the runtime library's `render`); training samples ([`dataset`]), the
 //! SalsaNext network ([`model`]) and its losses ([`loss`]), base training ([`train`]),
 //! evaluation ([`eval`]), the ONNX writer ([`onnx`]) and model bundles ([`bundle`]). The binary `lidarseg-export` is a
 //! thin command line over this library.
@@ -12,7 +12,6 @@ pub mod eval;
 pub mod loss;
 pub mod model;
 pub mod onnx;
-pub mod render;
 pub mod stats;
 pub mod synth;
 pub mod train;

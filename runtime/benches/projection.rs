@@ -1,69 +1,20 @@
 //! Times range projection, unprojection and kNN refinement of a 120k-point HDL-64 scan.
 //!
 //! `cargo bench -p lidarseg-runtime --bench projection` prints median, p90 and max per stage.
-//! The scan is made here from the sensor's own beam layout (a street canyon: ground, two
-//! walls and posts in between), so the bench needs no dataset.
+//! The scan is the library's street canyon traced with the sensor's own beams, so the bench
+//! needs no dataset.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use lidarseg_runtime::Point;
 use lidarseg_runtime::knn::{KnnConfig, KnnRefiner};
 use lidarseg_runtime::projection::{Normalization, RangeProjector};
 use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::street::street_scan;
 use lidarseg_runtime::unprojection::unproject;
 
 const POINTS: usize = 120_000;
 const RUNS: usize = 60;
-
-/// A deterministic street-canyon scan: each ray hits the ground, a wall at |y| = 12 m or a
-/// post, whichever is nearest, with a little range jitter.
-fn street_scan(sensor: &SensorConfig) -> Vec<Point> {
-    let phys = &sensor.physics;
-    let mut points = Vec::with_capacity(POINTS);
-    let mut state = 0x9E37_79B9_7F4A_7C15u64;
-    let mut jitter = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-    };
-    'outer: for step in 0..phys.azimuth_steps {
-        let yaw = step as f32 / phys.azimuth_steps as f32 * std::f32::consts::TAU;
-        for &elev in &phys.beam_elevations_deg {
-            let pitch = elev.to_radians();
-            let dir = [
-                pitch.cos() * yaw.cos(),
-                pitch.cos() * yaw.sin(),
-                pitch.sin(),
-            ];
-            let mut t = phys.max_range_m;
-            if dir[2] < 0.0 {
-                t = t.min(-phys.mount_height_m / dir[2]);
-            }
-            if dir[1].abs() > 1e-6 {
-                t = t.min(12.0 / dir[1].abs());
-            }
-            if (step / 40) % 3 == 0 {
-                t = t.min(8.0 + 4.0 * (step % 7) as f32);
-            }
-            if t >= phys.max_range_m {
-                continue;
-            }
-            let t = t + 0.02 * jitter();
-            points.push(Point::new(
-                t * dir[0],
-                t * dir[1],
-                t * dir[2],
-                0.5 + jitter() * 0.5,
-            ));
-            if points.len() == POINTS {
-                break 'outer;
-            }
-        }
-    }
-    points
-}
 
 fn report(name: &str, mut times: Vec<Duration>) {
     times.sort();
@@ -79,7 +30,8 @@ fn report(name: &str, mut times: Vec<Duration>) {
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sensors/hdl64.toml");
     let sensor = SensorConfig::load(&path)?;
-    let points = street_scan(&sensor);
+    let mut points = Vec::new();
+    street_scan(&sensor, 0, POINTS, &mut points);
     let mut projector = RangeProjector::new(&sensor, Normalization::semantic_kitti());
     let knn = KnnRefiner::new(KnnConfig::default())?;
     let pixels = sensor.image.pixels();

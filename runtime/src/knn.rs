@@ -12,7 +12,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::config::InvalidValue;
+use crate::fork::{Fork, Serial};
 use crate::projection::{EMPTY, RangeProjector};
+use crate::sensor::ImageSize;
 
 /// The largest window side supported.
 pub const MAX_WINDOW: usize = 9;
@@ -32,16 +34,31 @@ pub struct KnnConfig {
     pub sigma: f32,
     /// Neighbours whose weighted distance exceeds this (metres) do not vote.
     pub cutoff_m: f32,
+    /// Which points are refined.
+    pub scope: KnnScope,
+}
+
+/// Which points the kNN refinement relabels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KnnScope {
+    /// Every point, as SalsaNext does: occluded points get their surface's label and the
+    /// labels of visible points are smoothed.
+    All,
+    /// Only points hidden behind another point of their pixel, the ones plain unprojection
+    /// gets wrong; a visible point keeps its pixel's label. A fraction of the cost.
+    Occluded,
 }
 
 impl Default for KnnConfig {
-    /// The reference parameters: S = 5, k = 5, sigma = 1, cutoff 1 m.
+    /// The reference parameters: S = 5, k = 5, sigma = 1, cutoff 1 m, every point.
     fn default() -> Self {
         Self {
             window: 5,
             k: 5,
             sigma: 1.0,
             cutoff_m: 1.0,
+            scope: KnnScope::All,
         }
     }
 }
@@ -115,7 +132,8 @@ impl KnnRefiner {
 
     /// Writes into `out[i]` the refined label of point `i` of the scan last projected by
     /// `projector`, given the per-pixel predictions `pixel_labels`. Skipped points get
-    /// `ignore`, which also never wins a vote.
+    /// `ignore`, which also never wins a vote. Allocates its scratch buffers; the serving
+    /// path uses [`refine_on`](Self::refine_on) with buffers sized once.
     ///
     /// # Panics
     /// If `pixel_labels` is shorter than the image or `out` shorter than the scan.
@@ -126,77 +144,314 @@ impl KnnRefiner {
         ignore: u8,
         out: &mut [u8],
     ) {
+        let mut scratch = KnnScratch::new(projector.image());
+        self.refine_on(
+            projector,
+            pixel_labels,
+            ignore,
+            out,
+            &mut scratch,
+            &mut Serial,
+        );
+    }
+
+    /// [`refine`](Self::refine) with reused `scratch` and the work split in two by `fork`;
+    /// the labels are the same for every fork. A pixel whose whole window shows one label
+    /// gives that label to its points without ranking neighbours: every neighbour that may
+    /// vote carries it, and so does the fallback, so the result is the same as ranking.
+    ///
+    /// # Panics
+    /// If `pixel_labels` is shorter than the image or `out` shorter than the scan.
+    pub fn refine_on(
+        &self,
+        projector: &RangeProjector,
+        pixel_labels: &[u8],
+        ignore: u8,
+        out: &mut [u8],
+        scratch: &mut KnnScratch,
+        fork: &mut impl Fork,
+    ) {
         let image = projector.image();
-        let (height, width) = (image.height as isize, image.width as isize);
-        let s = self.config.window as isize;
-        let half = s / 2;
-        let k = self.config.k;
-        let cutoff = self.config.cutoff_m;
-        let pixel_point = projector.pixel_point();
-        let ranges = projector.range_image();
+        scratch.fit(image);
+        // Only occluded points are ranked under `Occluded`: too few to pay for the map.
+        let with_map = self.config.scope == KnnScope::All;
+        uniform_windows(
+            projector,
+            self.config.window / 2,
+            pixel_labels,
+            with_map,
+            scratch,
+            fork,
+        );
+        let uniform = &scratch.uniform;
         let point_pixel = projector.point_pixel();
-        let point_range = projector.point_range();
-        for (i, o) in out[..point_pixel.len()].iter_mut().enumerate() {
-            let pixel = point_pixel[i];
-            if pixel == EMPTY {
-                *o = ignore;
-                continue;
+        let n = point_pixel.len();
+        let mid = n / 2;
+        let (out_a, out_b) = out[..n].split_at_mut(mid);
+        let ctx = Neighbourhood {
+            refiner: self,
+            width: image.width as isize,
+            height: image.height as isize,
+            masked_ranges: &scratch.masked_ranges,
+            pixel_point: projector.pixel_point(),
+            point_pixel,
+            point_range: projector.point_range(),
+            pixel_labels,
+            uniform,
+            ignore,
+        };
+        fork.join(|| ctx.label_run(0, out_a), || ctx.label_run(mid, out_b));
+    }
+}
+
+/// Per-pixel buffers of [`KnnRefiner::refine_on`], sized for one image.
+#[derive(Debug, Clone, Default)]
+pub struct KnnScratch {
+    lo: Vec<u8>,
+    hi: Vec<u8>,
+    uniform: Vec<bool>,
+    masked_ranges: Vec<f32>,
+}
+
+impl KnnScratch {
+    /// Buffers for `image`.
+    pub fn new(image: ImageSize) -> Self {
+        let mut s = Self::default();
+        s.fit(image);
+        s
+    }
+
+    /// Resizes for `image` (nothing happens, and nothing is allocated, if it already fits).
+    fn fit(&mut self, image: ImageSize) {
+        let pixels = image.pixels();
+        self.lo.resize(pixels, 0);
+        self.hi.resize(pixels, 0);
+        self.uniform.resize(pixels, false);
+        self.masked_ranges.resize(pixels, f32::INFINITY);
+    }
+}
+
+/// Writes into `scratch.masked_ranges` each pixel's range (infinite where empty), and, with
+/// `with_map`, marks in `scratch.uniform` each pixel whose (2 half + 1)-square window, wrapping in
+/// azimuth and cut at the top and bottom rows, shows a single label among its non-empty
+/// pixels: the minimum and maximum label over the window agree. Rows first, then columns.
+fn uniform_windows(
+    projector: &RangeProjector,
+    half: usize,
+    labels: &[u8],
+    with_map: bool,
+    scratch: &mut KnnScratch,
+    fork: &mut impl Fork,
+) {
+    let image = projector.image();
+    let (pixel_point, ranges) = (projector.pixel_point(), projector.range_image());
+    let (w, h) = (image.width, image.height);
+    let rows_a = h / 2;
+    let split = rows_a * w;
+    {
+        let (lo_a, lo_b) = scratch.lo.split_at_mut(split);
+        let (hi_a, hi_b) = scratch.hi.split_at_mut(split);
+        let (masked_a, masked_b) = scratch.masked_ranges.split_at_mut(split);
+        let rows = |range: std::ops::Range<usize>, lo, hi, masked: &mut [f32]| {
+            let points = &pixel_point[range.clone()];
+            if with_map {
+                row_extremes(w, half, points, &labels[range.clone()], lo, hi);
             }
-            let (u0, v0) = ((pixel as isize) % width, (pixel as isize) / width);
-            let r = point_range[i];
-            // Neighbours within the cutoff; the k nearest of them are the k nearest of all
-            // neighbours that may vote, so the others need not be ranked.
-            let mut near = [(0.0f32, 0u8); MAX_WINDOW * MAX_WINDOW];
-            let mut found = 0usize;
-            // Whether every neighbour found carries the same label (the common case inside
-            // a surface): then any k of them vote for it, and ranking can be skipped.
-            let mut first_label = None;
-            let mut uniform = true;
-            for dv in 0..s {
-                let v = v0 + dv - half;
-                if v < 0 || v >= height {
-                    continue;
-                }
-                let row = (v * width) as usize;
-                let weights = &self.weights[(dv * s) as usize..((dv + 1) * s) as usize];
-                for (du, &weight) in weights.iter().enumerate() {
-                    let mut u = u0 + du as isize - half;
-                    if u < 0 {
-                        u += width;
-                    } else if u >= width {
-                        u -= width;
-                    }
-                    let n = row + u as usize;
-                    let d = (ranges[n] - r).abs() * weight;
-                    if pixel_point[n] != EMPTY && d <= cutoff {
-                        let label = pixel_labels[n];
-                        uniform &= *first_label.get_or_insert(label) == label;
-                        near[found] = (d, label);
-                        found += 1;
-                    }
-                }
+            for ((m, &p), &r) in masked.iter_mut().zip(points).zip(&ranges[range]) {
+                *m = if p == EMPTY { f32::INFINITY } else { r };
             }
-            if let (true, Some(label)) = (uniform, first_label)
-                && label != ignore
-            {
-                *o = label;
-                continue;
-            }
-            let near = &mut near[..found];
-            if found > k {
-                // Stable partial selection: the k smallest distances, earlier first on ties.
-                for slot in 0..k {
-                    let mut best = slot;
-                    for j in slot + 1..found {
-                        if near[j].0 < near[best].0 {
-                            best = j;
-                        }
-                    }
-                    near[slot..=best].rotate_right(1);
-                }
-            }
-            *o = vote(&near[..found.min(k)], ignore).unwrap_or(pixel_labels[pixel as usize]);
+        };
+        fork.join(
+            || rows(0..split, lo_a, hi_a, masked_a),
+            || rows(split..pixel_point.len(), lo_b, hi_b, masked_b),
+        );
+    }
+    if !with_map {
+        return;
+    }
+    let (lo, hi) = (&scratch.lo, &scratch.hi);
+    let (uni_a, uni_b) = scratch.uniform.split_at_mut(split);
+    fork.join(
+        || column_agreement(image, half, 0, lo, hi, uni_a),
+        || column_agreement(image, half, rows_a, lo, hi, uni_b),
+    );
+}
+
+/// Per pixel of whole rows: the smallest and largest label of the non-empty pixels within
+/// `half` columns (wrapping); an all-empty run gives `lo = 255 > hi = 0`.
+fn row_extremes(
+    w: usize,
+    half: usize,
+    pixel_point: &[u32],
+    labels: &[u8],
+    lo: &mut [u8],
+    hi: &mut [u8],
+) {
+    for ((points, labels), (lo, hi)) in pixel_point
+        .chunks_exact(w)
+        .zip(labels.chunks_exact(w))
+        .zip(lo.chunks_exact_mut(w).zip(hi.chunks_exact_mut(w)))
+    {
+        for u in 0..w {
+            (lo[u], hi[u]) = if u >= half && u + half < w {
+                extremes(points, labels, u - half..=u + half)
+            } else {
+                extremes(
+                    points,
+                    labels,
+                    (0..=2 * half).map(|d| (u + w + d - half) % w),
+                )
+            };
         }
+    }
+}
+
+/// The smallest and largest label among the non-empty pixels of `columns` of one row.
+fn extremes(points: &[u32], labels: &[u8], columns: impl Iterator<Item = usize>) -> (u8, u8) {
+    let (mut l, mut m) = (u8::MAX, 0u8);
+    for c in columns {
+        if points[c] != EMPTY {
+            l = l.min(labels[c]);
+            m = m.max(labels[c]);
+        }
+    }
+    (l, m)
+}
+
+/// Per pixel of the rows from `first_row` on (as many as `uniform` holds): whether the
+/// row extremes within `half` rows agree.
+fn column_agreement(
+    image: ImageSize,
+    half: usize,
+    first_row: usize,
+    lo: &[u8],
+    hi: &[u8],
+    uniform: &mut [bool],
+) {
+    let (w, h) = (image.width, image.height);
+    for (r, row) in uniform.chunks_exact_mut(w).enumerate() {
+        let v = first_row + r;
+        let (top, bottom) = (v.saturating_sub(half), (v + half).min(h - 1));
+        for (u, out) in row.iter_mut().enumerate() {
+            let (mut l, mut m) = (u8::MAX, 0u8);
+            for vv in top..=bottom {
+                l = l.min(lo[vv * w + u]);
+                m = m.max(hi[vv * w + u]);
+            }
+            *out = l == m;
+        }
+    }
+}
+
+/// What labelling one point looks at.
+struct Neighbourhood<'a> {
+    refiner: &'a KnnRefiner,
+    width: isize,
+    height: isize,
+    masked_ranges: &'a [f32],
+    pixel_point: &'a [u32],
+    point_pixel: &'a [u32],
+    point_range: &'a [f32],
+    pixel_labels: &'a [u8],
+    uniform: &'a [bool],
+    ignore: u8,
+}
+
+impl Neighbourhood<'_> {
+    /// Labels the points `first..first + out.len()`.
+    fn label_run(&self, first: usize, out: &mut [u8]) {
+        for (i, o) in (first..).zip(out.iter_mut()) {
+            *o = self.label(i);
+        }
+    }
+
+    /// The refined label of point `i`.
+    fn label(&self, i: usize) -> u8 {
+        let pixel = self.point_pixel[i];
+        if pixel == EMPTY {
+            return self.ignore;
+        }
+        let pixel = pixel as usize;
+        let settled = match self.refiner.config.scope {
+            KnnScope::All => self.uniform[pixel],
+            KnnScope::Occluded => self.pixel_point[pixel] as usize == i,
+        };
+        if settled {
+            return self.pixel_labels[pixel];
+        }
+        let config = &self.refiner.config;
+        let (width, height) = (self.width, self.height);
+        let s = config.window as isize;
+        let half = s / 2;
+        let k = config.k;
+        let v0 = (pixel / self.width as usize) as isize;
+        let u0 = pixel as isize - v0 * width;
+        let r = self.point_range[i];
+        // The window's columns, wrapping around the seam.
+        let mut columns = [0usize; MAX_WINDOW];
+        for (du, c) in columns[..s as usize].iter_mut().enumerate() {
+            let u = u0 + du as isize - half;
+            *c = if u < 0 {
+                u + width
+            } else if u >= width {
+                u - width
+            } else {
+                u
+            } as usize;
+        }
+        // Every window position's weighted distance (infinite where empty or off the image)
+        // and label, in window order.
+        let cells = (s * s) as usize;
+        let mut dist = [f32::INFINITY; MAX_WINDOW * MAX_WINDOW];
+        let mut label = [0u8; MAX_WINDOW * MAX_WINDOW];
+        for dv in 0..s {
+            let v = v0 + dv - half;
+            if v < 0 || v >= height {
+                continue;
+            }
+            let row = (v * width) as usize;
+            let at = (dv * s) as usize;
+            let weights = &self.refiner.weights[at..at + s as usize];
+            for ((&column, &weight), (d, l)) in columns
+                .iter()
+                .zip(weights)
+                .zip(dist[at..].iter_mut().zip(&mut label[at..]))
+            {
+                let n = row + column;
+                *d = (self.masked_ranges[n] - r).abs() * weight;
+                *l = self.pixel_labels[n];
+            }
+        }
+        // The neighbours that may vote lie within the cutoff; the others are pushed out.
+        let (mut lo, mut hi, mut within) = (u8::MAX, 0u8, 0usize);
+        for (d, &l) in dist[..cells].iter_mut().zip(&label[..cells]) {
+            if *d <= config.cutoff_m {
+                lo = lo.min(l);
+                hi = hi.max(l);
+                within += 1;
+            } else {
+                *d = f32::INFINITY;
+            }
+        }
+        // All of them carry one label (common at a surface's edge, where the window holds
+        // another label only beyond the cutoff): any k of them vote for it.
+        if within > 0 && lo == hi && lo != self.ignore {
+            return lo;
+        }
+        // The k nearest, the earlier in window order on equal distances.
+        let mut nearest = [(0.0f32, 0u8); MAX_K];
+        let take = k.min(within);
+        for slot in &mut nearest[..take] {
+            let mut best = 0;
+            for j in 1..cells {
+                if dist[j] < dist[best] {
+                    best = j;
+                }
+            }
+            *slot = (dist[best], label[best]);
+            dist[best] = f32::INFINITY;
+        }
+        vote(&nearest[..take], self.ignore).unwrap_or(self.pixel_labels[pixel])
     }
 }
 
@@ -351,5 +606,109 @@ mod tests {
         assert_eq!(refined[points.len() - 1], 9);
         assert_eq!(refined[0], 1, "the occluder keeps its own label");
         assert_eq!(&refined[1..6], &[9; 5]);
+        let occluded_only = KnnRefiner::new(KnnConfig {
+            scope: KnnScope::Occluded,
+            ..KnnConfig::default()
+        })
+        .unwrap();
+        let mut refined_occluded = vec![0u8; points.len()];
+        occluded_only.refine(&proj, &pixel_labels, 0, &mut refined_occluded);
+        assert_eq!(refined_occluded, refined);
+    }
+
+    /// The refined labels of the last projected scan computed the plain way: per point, every
+    /// window neighbour within the cutoff in window order, stably sorted by distance, the
+    /// first k voting (a single label among all of them wins outright).
+    fn brute_force(
+        knn: &KnnRefiner,
+        proj: &RangeProjector,
+        pixel_labels: &[u8],
+        ignore: u8,
+    ) -> Vec<u8> {
+        let c = knn.config;
+        let (h, w) = (proj.image().height as isize, proj.image().width as isize);
+        let s = c.window as isize;
+        (0..proj.num_points())
+            .map(|i| {
+                let pixel = proj.point_pixel()[i];
+                if pixel == EMPTY {
+                    return ignore;
+                }
+                let pixel = pixel as usize;
+                if c.scope == KnnScope::Occluded && proj.pixel_point()[pixel] as usize == i {
+                    return pixel_labels[pixel];
+                }
+                let (u0, v0) = (pixel as isize % w, pixel as isize / w);
+                let r = proj.point_range()[i];
+                let mut near = Vec::new();
+                for dv in 0..s {
+                    for du in 0..s {
+                        let v = v0 + dv - s / 2;
+                        if v < 0 || v >= h {
+                            continue;
+                        }
+                        let n = (v * w + (u0 + du - s / 2).rem_euclid(w)) as usize;
+                        if proj.pixel_point()[n] == EMPTY {
+                            continue;
+                        }
+                        let d =
+                            (proj.range_image()[n] - r).abs() * knn.weights[(dv * s + du) as usize];
+                        if d <= c.cutoff_m {
+                            near.push((d, pixel_labels[n]));
+                        }
+                    }
+                }
+                if let Some(&(_, first)) = near.first()
+                    && first != ignore
+                    && near.iter().all(|&(_, l)| l == first)
+                {
+                    return first;
+                }
+                near.sort_by(|a, b| a.0.total_cmp(&b.0));
+                near.truncate(c.k);
+                vote(&near, ignore).unwrap_or(pixel_labels[pixel])
+            })
+            .collect()
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn refined_labels_are_the_plain_k_nearest_vote_serially_and_on_a_helper(
+            scan in proptest::collection::vec(
+                ((-30.0f32..30.0, -30.0f32..30.0, -3.0f32..1.0), 0u8..4), 1..600),
+            window in proptest::sample::select(vec![3usize, 5, 7]),
+            k in 1usize..6,
+            occluded_only in proptest::bool::ANY,
+        ) {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../configs/sensors/hdl64.toml");
+            let mut s = SensorConfig::load(&path).unwrap();
+            s.image = ImageSize { height: 16, width: 64 };
+            s.max_points = 600;
+            let mut proj = RangeProjector::new(&s, Normalization::identity());
+            let points: Vec<Point> =
+                scan.iter().map(|&((x, y, z), _)| Point::new(x, y, z, 0.1)).collect();
+            // Labels by region, so that windows of one label are common, with some noise.
+            let labels: Vec<u8> = scan
+                .iter()
+                .map(|&((x, y, _), noise)| if noise == 0 { 3 } else { u8::from(x > 0.0) + u8::from(y > 0.0) })
+                .collect();
+            proj.project(&points).unwrap();
+            let mut pixel_labels = vec![0u8; 16 * 64];
+            proj.pixel_values(&labels, 0, &mut pixel_labels);
+            let scope = if occluded_only { KnnScope::Occluded } else { KnnScope::All };
+            let knn = KnnRefiner::new(KnnConfig { window, k, scope, ..KnnConfig::default() })
+                .unwrap();
+            let ignore = 2;
+            let expected = brute_force(&knn, &proj, &pixel_labels, ignore);
+            let mut serial = vec![0u8; points.len()];
+            knn.refine(&proj, &pixel_labels, ignore, &mut serial);
+            proptest::prop_assert_eq!(&serial, &expected);
+            let mut helper = Some(crate::fork::Helper::spawn("knn-test").unwrap());
+            let mut scratch = KnnScratch::new(proj.image());
+            let mut forked = vec![0u8; points.len()];
+            knn.refine_on(&proj, &pixel_labels, ignore, &mut forked, &mut scratch, &mut helper);
+            proptest::prop_assert_eq!(&forked, &expected);
+        }
     }
 }

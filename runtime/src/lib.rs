@@ -15,6 +15,7 @@ pub mod classes;
 pub mod config;
 pub mod dataset;
 pub mod engine;
+pub mod fork;
 #[cfg(feature = "ipc")]
 pub mod ipc;
 pub mod knn;
@@ -22,12 +23,16 @@ pub mod labelmap;
 pub mod metrics;
 pub mod point;
 pub mod projection;
+pub mod realtime;
+#[cfg(feature = "render")]
+pub mod render;
 pub mod runtime_config;
 pub mod scanfile;
 pub mod sensor;
 #[cfg(feature = "ipc")]
 pub mod serve;
 pub mod stats;
+pub mod street;
 pub mod unprojection;
 
 pub use point::Point;

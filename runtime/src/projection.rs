@@ -12,6 +12,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::fork::{Fork, Serial};
 use crate::point::Point;
 use crate::sensor::{ImageSize, SensorConfig};
 
@@ -168,6 +169,96 @@ impl ProjectionStats {
     }
 }
 
+/// Locates each of `points` into `pixels` / `ranges` ([`EMPTY`] / 0 for a skipped point)
+/// and counts the skipped ones.
+fn locate_all(
+    params: &ProjectionParams,
+    points: &[Point],
+    pixels: &mut [u32],
+    ranges: &mut [f32],
+) -> ProjectionStats {
+    let mut stats = ProjectionStats::default();
+    for ((p, pixel), range) in points.iter().zip(pixels).zip(ranges) {
+        (*pixel, *range) = match params.locate(p) {
+            Ok((px, r)) => (px as u32, r),
+            Err(skip) => {
+                match skip {
+                    Skip::NonFinite => stats.non_finite += 1,
+                    Skip::ZeroRange => stats.zero_range += 1,
+                    Skip::OutsideFov => stats.outside_fov += 1,
+                }
+                (EMPTY, 0.0)
+            }
+        };
+    }
+    stats
+}
+
+/// Keeps, for each pixel `first..first + pixel_point.len()`, the closest of the points that
+/// fell on it (the first of equal ranges); returns how many points won an empty pixel and
+/// how many fell on a held one.
+fn nearest_per_pixel(
+    point_pixel: &[u32],
+    point_range: &[f32],
+    first: usize,
+    pixel_point: &mut [u32],
+    pixel_range: &mut [f32],
+) -> (usize, usize) {
+    let (mut visible, mut occluded) = (0, 0);
+    let end = first + pixel_point.len();
+    for (i, (&pixel, &r)) in point_pixel.iter().zip(point_range).enumerate() {
+        let pixel = pixel as usize;
+        // A skipped point's pixel (EMPTY) lies beyond every half.
+        if pixel < first || pixel >= end {
+            continue;
+        }
+        let p = pixel - first;
+        if pixel_point[p] == EMPTY {
+            visible += 1;
+            pixel_point[p] = i as u32;
+            pixel_range[p] = r;
+        } else {
+            occluded += 1;
+            if r < pixel_range[p] {
+                pixel_point[p] = i as u32;
+                pixel_range[p] = r;
+            }
+        }
+    }
+    (visible, occluded)
+}
+
+/// How the normalised input channels are computed from the pixels' points.
+struct InputValues<'a> {
+    norm: Normalization,
+    inv_scale: f32,
+    points: &'a [Point],
+}
+
+impl InputValues<'_> {
+    /// Fills the five channels of a run of pixels, given each pixel's point and range.
+    fn fill(&self, pixel_point: &[u32], pixel_range: &[f32], channels: [&mut [f32]; CHANNELS]) {
+        let (means, stds) = (self.norm.means, self.norm.stds);
+        let [range_ch, x_ch, y_ch, z_ch, rem_ch] = channels;
+        for (pixel, (&idx, &r)) in pixel_point.iter().zip(pixel_range).enumerate() {
+            if idx == EMPTY {
+                range_ch[pixel] = 0.0;
+                x_ch[pixel] = 0.0;
+                y_ch[pixel] = 0.0;
+                z_ch[pixel] = 0.0;
+                rem_ch[pixel] = 0.0;
+            } else {
+                let p = &self.points[idx as usize];
+                range_ch[pixel] = (r - means[0]) / stds[0];
+                x_ch[pixel] = (p.x - means[1]) / stds[1];
+                y_ch[pixel] = (p.y - means[2]) / stds[2];
+                z_ch[pixel] = (p.z - means[3]) / stds[3];
+                rem_ch[pixel] = (p.remission * self.inv_scale - means[4]) / stds[4];
+            }
+        }
+    }
+}
+
 /// Why a scan could not be projected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum ProjectionError {
@@ -178,6 +269,14 @@ pub enum ProjectionError {
         points: usize,
         /// The sensor's `max_points`.
         max: usize,
+    },
+    /// The input buffer given to [`RangeProjector::project_into`] has the wrong length.
+    #[error("input buffer holds {len} values, the image needs {expected}")]
+    InputSize {
+        /// Its length.
+        len: usize,
+        /// `CHANNELS * H * W`.
+        expected: usize,
     },
 }
 
@@ -230,77 +329,123 @@ impl RangeProjector {
 
     /// Projects `points`, replacing the previous scan's images.
     pub fn project(&mut self, points: &[Point]) -> Result<ProjectionStats, ProjectionError> {
-        if points.len() > self.max_points {
-            return Err(ProjectionError::TooManyPoints {
-                points: points.len(),
-                max: self.max_points,
-            });
-        }
-        self.points = points.len();
-        self.pixel_point.fill(EMPTY);
-        self.pixel_range.fill(0.0);
-        let mut stats = ProjectionStats {
-            points: points.len(),
-            ..ProjectionStats::default()
-        };
-        for (i, p) in points.iter().enumerate() {
-            match self.params.locate(p) {
-                Ok((pixel, r)) => {
-                    self.point_pixel[i] = pixel as u32;
-                    self.point_range[i] = r;
-                    let held = self.pixel_point[pixel];
-                    if held == EMPTY {
-                        stats.visible += 1;
-                        self.pixel_point[pixel] = i as u32;
-                        self.pixel_range[pixel] = r;
-                    } else {
-                        stats.occluded += 1;
-                        if r < self.pixel_range[pixel] {
-                            self.pixel_point[pixel] = i as u32;
-                            self.pixel_range[pixel] = r;
-                        }
-                    }
-                }
-                Err(skip) => {
-                    self.point_pixel[i] = EMPTY;
-                    self.point_range[i] = 0.0;
-                    match skip {
-                        Skip::NonFinite => stats.non_finite += 1,
-                        Skip::ZeroRange => stats.zero_range += 1,
-                        Skip::OutsideFov => stats.outside_fov += 1,
-                    }
-                }
-            }
-        }
-        self.fill_input(points);
+        self.project_on(points, &mut Serial)
+    }
+
+    /// [`project`](Self::project) with the per-point and per-pixel work split in two by
+    /// `fork`; the result is the same for every fork.
+    pub fn project_on(
+        &mut self,
+        points: &[Point],
+        fork: &mut impl Fork,
+    ) -> Result<ProjectionStats, ProjectionError> {
+        let stats = self.place(points, fork)?;
+        let mut input = std::mem::take(&mut self.input);
+        self.fill_channels(points, fork, &mut input);
+        self.input = input;
         Ok(stats)
     }
 
-    fn fill_input(&mut self, points: &[Point]) {
+    /// Locates every point and keeps the nearest per pixel.
+    fn place(
+        &mut self,
+        points: &[Point],
+        fork: &mut impl Fork,
+    ) -> Result<ProjectionStats, ProjectionError> {
+        let n = points.len();
+        if n > self.max_points {
+            return Err(ProjectionError::TooManyPoints {
+                points: n,
+                max: self.max_points,
+            });
+        }
+        self.points = n;
+        let params = self.params;
+        let mid = n / 2;
+        let (points_a, points_b) = points.split_at(mid);
+        let (pixel_a, pixel_b) = self.point_pixel[..n].split_at_mut(mid);
+        let (range_a, range_b) = self.point_range[..n].split_at_mut(mid);
+        let (pixel_point, pixel_range) = (&mut self.pixel_point, &mut self.pixel_range);
+        let mut stats_b = ProjectionStats::default();
+        let mut stats = fork.join(
+            || {
+                pixel_point.fill(EMPTY);
+                locate_all(&params, points_a, pixel_a, range_a)
+            },
+            || {
+                pixel_range.fill(0.0);
+                stats_b = locate_all(&params, points_b, pixel_b, range_b);
+            },
+        );
+        stats.points = n;
+        stats.non_finite += stats_b.non_finite;
+        stats.zero_range += stats_b.zero_range;
+        stats.outside_fov += stats_b.outside_fov;
+        // The closest point of each pixel wins, the first of equal ranges: each half of the
+        // image goes through the points in order and keeps the pixels that are its own.
+        let split = self.pixel_point.len() / 2;
+        let (pp_a, pp_b) = self.pixel_point.split_at_mut(split);
+        let (pr_a, pr_b) = self.pixel_range.split_at_mut(split);
+        let (point_pixel, point_range) = (&self.point_pixel[..n], &self.point_range[..n]);
+        let mut held_b = (0, 0);
+        let (visible, occluded) = fork.join(
+            || nearest_per_pixel(point_pixel, point_range, 0, pp_a, pr_a),
+            || held_b = nearest_per_pixel(point_pixel, point_range, split, pp_b, pr_b),
+        );
+        stats.visible = visible + held_b.0;
+        stats.occluded = occluded + held_b.1;
+        Ok(stats)
+    }
+
+    /// [`project_on`](Self::project_on) writing the normalised input into `input` (the
+    /// network's input tensor, `[CHANNELS, H, W]`) instead of the projector's own buffer,
+    /// which keeps the previous scan's: the serving path saves a copy of the image.
+    pub fn project_into(
+        &mut self,
+        points: &[Point],
+        fork: &mut impl Fork,
+        input: &mut [f32],
+    ) -> Result<ProjectionStats, ProjectionError> {
+        let expected = CHANNELS * self.params.image.pixels();
+        if input.len() != expected {
+            return Err(ProjectionError::InputSize {
+                len: input.len(),
+                expected,
+            });
+        }
+        let stats = self.place(points, fork)?;
+        self.fill_channels(points, fork, input);
+        Ok(stats)
+    }
+
+    fn fill_channels(&self, points: &[Point], fork: &mut impl Fork, input: &mut [f32]) {
         let pixels = self.params.image.pixels();
-        let (means, stds) = (self.norm.means, self.norm.stds);
-        let inv_scale = 1.0 / self.params.remission_scale;
-        let (range_ch, rest) = self.input.split_at_mut(pixels);
+        let values = InputValues {
+            norm: self.norm,
+            inv_scale: 1.0 / self.params.remission_scale,
+            points,
+        };
+        let mid = pixels / 2;
+        let (range_ch, rest) = input.split_at_mut(pixels);
         let (x_ch, rest) = rest.split_at_mut(pixels);
         let (y_ch, rest) = rest.split_at_mut(pixels);
         let (z_ch, rem_ch) = rest.split_at_mut(pixels);
-        for pixel in 0..pixels {
-            let idx = self.pixel_point[pixel];
-            if idx == EMPTY {
-                range_ch[pixel] = 0.0;
-                x_ch[pixel] = 0.0;
-                y_ch[pixel] = 0.0;
-                z_ch[pixel] = 0.0;
-                rem_ch[pixel] = 0.0;
-            } else {
-                let p = &points[idx as usize];
-                range_ch[pixel] = (self.pixel_range[pixel] - means[0]) / stds[0];
-                x_ch[pixel] = (p.x - means[1]) / stds[1];
-                y_ch[pixel] = (p.y - means[2]) / stds[2];
-                z_ch[pixel] = (p.z - means[3]) / stds[3];
-                rem_ch[pixel] = (p.remission * inv_scale - means[4]) / stds[4];
-            }
-        }
+        let (r_a, r_b) = range_ch.split_at_mut(mid);
+        let (x_a, x_b) = x_ch.split_at_mut(mid);
+        let (y_a, y_b) = y_ch.split_at_mut(mid);
+        let (z_a, z_b) = z_ch.split_at_mut(mid);
+        let (m_a, m_b) = rem_ch.split_at_mut(mid);
+        let (pp_a, pp_b) = self.pixel_point.split_at(mid);
+        let (pr_a, pr_b) = self.pixel_range.split_at(mid);
+        fork.join(
+            || values.fill(pp_a, pr_a, [r_a, x_a, y_a, z_a, m_a]),
+            || values.fill(pp_b, pr_b, [r_b, x_b, y_b, z_b, m_b]),
+        );
+    }
+
+    /// The most points a scan may have.
+    pub fn max_points(&self) -> usize {
+        self.max_points
     }
 
     /// Points in the last scan.
@@ -482,6 +627,35 @@ mod tests {
         ];
         (special.clone(), special.clone(), special.clone(), special)
             .prop_map(|(x, y, z, r)| Point::new(x, y, z, r))
+    }
+
+    proptest! {
+        #[test]
+        fn projecting_on_a_helper_thread_gives_the_same_images(
+            scan in prop::collection::vec(
+                (-60.0f32..60.0, -60.0f32..60.0, -8.0f32..4.0, 0.0f32..1.0), 0..800),
+        ) {
+            let points: Vec<Point> =
+                scan.iter().map(|&(x, y, z, r)| Point::new(x, y, z, r)).collect();
+            let s = sensor(16, 128, 800);
+            let mut serial = RangeProjector::new(&s, Normalization::semantic_kitti());
+            let mut forked = serial.clone();
+            let a = serial.project(&points).unwrap();
+            let mut helper = Some(crate::fork::Helper::spawn("projection-test").unwrap());
+            let b = forked.project_on(&points, &mut helper).unwrap();
+            prop_assert_eq!(a, b);
+            prop_assert_eq!(serial.point_pixel(), forked.point_pixel());
+            prop_assert_eq!(serial.point_range(), forked.point_range());
+            prop_assert_eq!(serial.pixel_point(), forked.pixel_point());
+            prop_assert_eq!(serial.range_image(), forked.range_image());
+            prop_assert_eq!(serial.input(), forked.input());
+            let mut tensor = vec![f32::NAN; serial.input().len()];
+            let c = forked.project_into(&points, &mut helper, &mut tensor).unwrap();
+            prop_assert_eq!(c, a);
+            prop_assert_eq!(serial.input(), &tensor[..]);
+            let mut short = vec![0.0; 3];
+            prop_assert!(forked.project_into(&points, &mut helper, &mut short).is_err());
+        }
     }
 
     proptest! {

@@ -6,7 +6,8 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, InvalidValue, read_toml};
-use crate::knn::KnnConfig;
+use crate::knn::{KnnConfig, KnnScope};
+use crate::realtime::RealtimeConfig;
 
 /// kNN refinement settings: on or off, and its parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -22,6 +23,8 @@ pub struct KnnSettings {
     pub sigma: f32,
     /// Neighbours farther than this (metres) do not vote.
     pub cutoff_m: f32,
+    /// `all` points (SalsaNext) or only `occluded` ones.
+    pub scope: KnnScope,
 }
 
 impl KnnSettings {
@@ -32,6 +35,7 @@ impl KnnSettings {
             k: self.k,
             sigma: self.sigma,
             cutoff_m: self.cutoff_m,
+            scope: self.scope,
         })
     }
 }
@@ -44,12 +48,18 @@ pub struct RuntimeConfig {
     pub prefix: String,
     /// tract threads per network.
     pub threads: usize,
+    /// Whether a helper thread takes half of our own per-scan stages (projection, argmax,
+    /// kNN): the second core, which tract barely uses for this model.
+    pub helper_thread: bool,
     /// Silence (milliseconds without a scan) after which dead nodes are cleaned up.
     pub silence_ms: u64,
     /// The dataset classes file.
     pub classes: PathBuf,
     /// kNN refinement.
     pub knn: KnnSettings,
+    /// Real-time placement of the serving thread (all keys optional; absent = off).
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
 }
 
 impl RuntimeConfig {
@@ -80,6 +90,7 @@ impl RuntimeConfig {
         if let Some(knn) = self.knn.config() {
             knn.validate()?;
         }
+        self.realtime.validate()?;
         Ok(())
     }
 

@@ -41,8 +41,9 @@ pub struct ServeConfig {
     /// After this long without a scan the publisher counts as silent: dead nodes are cleaned
     /// and the silence is counted.
     pub silence: Duration,
-    /// Stop after this many scans received (tests, benchmarks); `None` serves until SIGINT or
-    /// SIGTERM.
+    /// Stop once this many scans are accounted for, received or counted as dropped (tests,
+    /// benchmarks, the demo): the last scan of a sequence of that length is never dropped, so
+    /// the run ends on it. `None` serves until SIGINT or SIGTERM.
     pub max_scans: Option<u64>,
 }
 
@@ -84,6 +85,8 @@ pub struct ServeStats {
     pub stages: Vec<Histogram>,
     /// Scan age at processing start (receive time minus the scan's timestamp).
     pub age: Histogram,
+    /// Handing the labels to iceoryx2 and notifying the vehicle (after `total`).
+    pub publish: Histogram,
 }
 
 /// Why [`Server::run`] returned.
@@ -91,7 +94,7 @@ pub struct ServeStats {
 pub enum StopReason {
     /// SIGINT or SIGTERM.
     Signal,
-    /// `max_scans` scans were received.
+    /// `max_scans` scans were accounted for.
     ScanLimit,
 }
 
@@ -177,6 +180,8 @@ impl Server {
             labels_event,
             stats: ServeStats {
                 stages: (0..stage::COUNT).map(|_| Histogram::new()).collect(),
+                age: Histogram::new(),
+                publish: Histogram::new(),
                 ..ServeStats::default()
             },
             last_sequence: None,
@@ -228,7 +233,10 @@ impl Server {
                     drop(sample);
                     // A scan that arrived while this one was processed waits from now.
                     woke = Instant::now();
-                    if config.max_scans.is_some_and(|m| core.stats.received >= m) {
+                    if config
+                        .max_scans
+                        .is_some_and(|m| core.stats.received + core.stats.dropped >= m)
+                    {
                         stop = Some(StopReason::ScanLimit);
                         return CallbackProgression::Stop;
                     }
@@ -319,7 +327,8 @@ impl Core {
         stage_ns[stage::PROJECT] = ns(times.project);
         stage_ns[stage::BACKBONE] = ns(times.backbone);
         stage_ns[stage::HEAD] = ns(times.head);
-        stage_ns[stage::POST] = ns(times.post);
+        stage_ns[stage::ARGMAX] = ns(times.argmax);
+        stage_ns[stage::POINTS] = ns(times.points);
         stage_ns[stage::TOTAL] = ns(total);
         *out.user_header_mut() = LabelsHeader {
             sequence: header.sequence,
@@ -331,7 +340,6 @@ impl Core {
             dropped_before: u32::try_from(dropped).unwrap_or(u32::MAX),
             stage_ns,
             error,
-            reserved: 0,
             bundle_id: self.bundle_id,
         };
         if out.send().is_err() {
@@ -339,7 +347,9 @@ impl Core {
             return;
         }
         let _ = self.labels_event.notify();
+        let publish = start.elapsed().saturating_sub(total);
         self.stats.published += 1;
+        self.stats.publish.record(publish);
         for (h, &v) in self.stats.stages.iter_mut().zip(&stage_ns) {
             h.record(Duration::from_nanos(u64::from(v)));
         }

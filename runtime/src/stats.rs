@@ -15,6 +15,7 @@ const BUCKETS: usize = POWERS * SUB_BUCKETS;
 pub struct Histogram {
     counts: Box<[u64; BUCKETS]>,
     total: u64,
+    min_ns: u64,
     max_ns: u64,
     sum_ns: u128,
 }
@@ -52,6 +53,7 @@ impl Histogram {
         Self {
             counts: Box::new([0; BUCKETS]),
             total: 0,
+            min_ns: u64::MAX,
             max_ns: 0,
             sum_ns: 0,
         }
@@ -62,6 +64,7 @@ impl Histogram {
         let ns = u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
         self.counts[bucket_of(ns)] += 1;
         self.total += 1;
+        self.min_ns = self.min_ns.min(ns);
         self.max_ns = self.max_ns.max(ns);
         self.sum_ns += u128::from(ns);
     }
@@ -69,6 +72,11 @@ impl Histogram {
     /// Observations recorded.
     pub fn count(&self) -> u64 {
         self.total
+    }
+
+    /// The smallest observation (zero when empty).
+    pub fn min(&self) -> Duration {
+        Duration::from_nanos(if self.total == 0 { 0 } else { self.min_ns })
     }
 
     /// The largest observation.
@@ -125,6 +133,7 @@ mod tests {
         }
         assert_eq!(h.count(), 100);
         assert_eq!(h.max(), Duration::from_millis(100));
+        assert_eq!(h.min(), Duration::from_millis(1));
         let p50 = h.quantile(0.5).as_secs_f64() * 1e3;
         assert!((50.0..=50.0 * 1.07).contains(&p50), "{p50}");
         let p99 = h.quantile(0.99).as_secs_f64() * 1e3;

@@ -5,8 +5,10 @@
 
 use crate::class_table::IGNORE_TARGET;
 use crate::classes::TrainId;
-use crate::knn::KnnRefiner;
+use crate::fork::Fork;
+use crate::knn::{KnnRefiner, KnnScratch};
 use crate::projection::{EMPTY, RangeProjector};
+use crate::sensor::ImageSize;
 
 /// Writes into `out[i]` the label of point `i` of the last projected scan, read from
 /// `pixel_labels` (one per pixel), or `ignore` for a skipped point.
@@ -25,29 +27,56 @@ pub fn unproject(projector: &RangeProjector, pixel_labels: &[u8], ignore: u8, ou
     }
 }
 
+/// Buffers of [`label_points`], sized once for a sensor.
+#[derive(Debug, Clone)]
+pub struct LabelScratch {
+    channels: Vec<u8>,
+    knn: KnnScratch,
+}
+
+impl LabelScratch {
+    /// Buffers for scans of up to `max_points` points on `image`.
+    pub fn new(max_points: usize, image: ImageSize) -> Self {
+        Self {
+            channels: vec![IGNORE_TARGET; max_points],
+            knn: KnnScratch::new(image),
+        }
+    }
+}
+
 /// Writes into `out[..n]` the train id of each of the `n` points of the last projected scan,
 /// given the per-pixel output channels `pixel_channels`: refined by `knn` when given, else by
 /// plain unprojection, then looked up in `channel_to_train`. Votes run on channels, so
 /// "background" is a class like any other; skipped points and unknown channels get `ignore`.
-/// `scratch` (at least `n` long) holds the per-point channels.
+/// The per-point work is split in two by `fork`; the labels are the same for every fork.
 ///
 /// This is how the runtime labels points and how export evaluates them: one implementation.
 ///
 /// # Panics
-/// If `pixel_channels` is shorter than the image or `scratch` / `out` shorter than the scan.
+/// If `pixel_channels` is shorter than the image, or `scratch` or `out` shorter than the
+/// scan.
+#[allow(clippy::too_many_arguments)]
 pub fn label_points(
     projector: &RangeProjector,
     pixel_channels: &[u8],
     knn: Option<&KnnRefiner>,
     channel_to_train: &[TrainId],
     ignore: TrainId,
-    scratch: &mut [u8],
+    scratch: &mut LabelScratch,
     out: &mut [TrainId],
+    fork: &mut impl Fork,
 ) {
     let n = projector.num_points();
-    let channels = &mut scratch[..n];
+    let channels = &mut scratch.channels[..n];
     match knn {
-        Some(knn) => knn.refine(projector, pixel_channels, IGNORE_TARGET, channels),
+        Some(knn) => knn.refine_on(
+            projector,
+            pixel_channels,
+            IGNORE_TARGET,
+            channels,
+            &mut scratch.knn,
+            fork,
+        ),
         None => unproject(projector, pixel_channels, IGNORE_TARGET, channels),
     }
     for (label, &c) in out[..n].iter_mut().zip(channels.iter()) {

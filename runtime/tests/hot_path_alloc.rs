@@ -65,6 +65,7 @@ fn a_hundred_scans_allocate_only_inside_tract() {
         open_full(&bundle, 1).unwrap(),
         Some(knn),
         classes.ignore_id(),
+        true,
     )
     .unwrap();
     segmenter.warm().unwrap();

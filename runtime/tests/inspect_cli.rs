@@ -1,6 +1,9 @@
 //! `lidarseg inspect` on the committed default bundle: a fresh clone can serve without
 //! training first. And on a broken copy of it: the command names the problem and fails.
 
+mod common;
+
+use common::output_text;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -14,11 +17,7 @@ fn inspect(bundle: &Path) -> (bool, String) {
         .arg(bundle)
         .output()
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = output_text(&out);
     (out.status.success(), text)
 }
 

@@ -4,6 +4,10 @@
 //! drop, malformed scans get error-flagged labels and serving goes on, and a second runtime
 //! on the same prefix is refused.
 
+mod common;
+
+use common::output_text;
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -83,7 +87,13 @@ fn in_process_engine() -> Segmenter {
     let config = RuntimeConfig::load(&repo().join("configs/runtime.toml")).unwrap();
     let classes = DatasetClasses::load(&repo().join(&config.classes)).unwrap();
     let knn = config.knn.config().map(|k| KnnRefiner::new(k).unwrap());
-    let mut s = Segmenter::new(open_full(&bundle(), 1).unwrap(), knn, classes.ignore_id()).unwrap();
+    let mut s = Segmenter::new(
+        open_full(&bundle(), 1).unwrap(),
+        knn,
+        classes.ignore_id(),
+        config.helper_thread,
+    )
+    .unwrap();
     s.warm().unwrap();
     s
 }
@@ -376,4 +386,23 @@ fn a_killed_publisher_is_replaced_and_serving_resumes() {
         3,
         "labels after the publisher was replaced"
     );
+}
+
+/// The README's Python client (the `iceoryx2` package from PyPI, its own ctypes copies of the
+/// wire types) gets exactly one label per point of the scan it publishes.
+#[test]
+#[ignore = "needs LIDARSEG_PYTHON, a python with iceoryx2==0.10.0 (.ci/run makes one)"]
+fn the_python_client_gets_one_label_per_point() {
+    let python = std::env::var("LIDARSEG_PYTHON").expect("LIDARSEG_PYTHON names the python");
+    let prefix = format!("e2e-python-{}", std::process::id());
+    let (_runtime, line) = spawn_runtime(&prefix);
+    assert!(line.contains("serving bundle"), "{line}");
+    let out = Command::new(python)
+        .arg(repo().join("runtime/examples/python/client.py"))
+        .arg(&prefix)
+        .output()
+        .unwrap();
+    let text = output_text(&out);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("scan 1: 20000 labels"), "{text}");
 }

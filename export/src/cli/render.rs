@@ -3,9 +3,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use lidarseg_export::render::{RenderOptions, render_scan};
 use lidarseg_runtime::classes::DatasetClasses;
 use lidarseg_runtime::dataset::{frame_file, sequence_dir};
+use lidarseg_runtime::render::{RenderOptions, render_scan};
 use lidarseg_runtime::scanfile::ScanReader;
 use lidarseg_runtime::sensor::SensorConfig;
 

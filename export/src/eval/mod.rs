@@ -3,11 +3,12 @@
 
 pub use lidarseg_runtime::metrics;
 
-use lidarseg_runtime::class_table::{ClassTable, IGNORE_TARGET};
+use lidarseg_runtime::class_table::ClassTable;
 use lidarseg_runtime::classes::TrainId;
 use lidarseg_runtime::dataset::Frame;
+use lidarseg_runtime::fork::Serial;
 use lidarseg_runtime::knn::KnnRefiner;
-use lidarseg_runtime::unprojection::label_points;
+use lidarseg_runtime::unprojection::{LabelScratch, label_points};
 
 use crate::dataset::sample::{SampleBuilder, SampleError};
 use metrics::ConfusionMatrix;
@@ -69,7 +70,7 @@ impl Evaluator<'_> {
         let mut matrix = ConfusionMatrix::new(self.num_train, self.ignore);
         let mut truth: Vec<TrainId> = Vec::new();
         let mut pixel_channels: Vec<u8> = Vec::new();
-        let mut point_channels: Vec<u8> = Vec::new();
+        let mut scratch: Option<LabelScratch> = None;
         let mut predicted: Vec<TrainId> = Vec::new();
         for frame in frames {
             let (_, gt) = builder.read(frame)?;
@@ -89,7 +90,8 @@ impl Evaluator<'_> {
                     scan: frame.scan.clone(),
                     reason,
                 })?;
-            point_channels.resize(truth.len(), IGNORE_TARGET);
+            let scratch =
+                scratch.get_or_insert_with(|| LabelScratch::new(projector.max_points(), image));
             predicted.resize(truth.len(), self.ignore);
             label_points(
                 projector,
@@ -97,8 +99,9 @@ impl Evaluator<'_> {
                 self.knn,
                 &channel_to_train,
                 self.ignore,
-                &mut point_channels,
+                scratch,
                 &mut predicted,
+                &mut Serial,
             );
             matrix.add(&truth, &predicted);
             on_frame();

@@ -38,8 +38,8 @@ class LabelsHeader(ctypes.Structure):
     _fields_ = [("sequence", ctypes.c_uint64), ("timestamp_ns", ctypes.c_uint64),
                 ("age_ns", ctypes.c_uint64), ("bundle_version", ctypes.c_uint32),
                 ("point_count", ctypes.c_uint32), ("flags", ctypes.c_uint32),
-                ("dropped_before", ctypes.c_uint32), ("stage_ns", ctypes.c_uint32 * 6),
-                ("error", ctypes.c_uint32), ("reserved", ctypes.c_uint32),
+                ("dropped_before", ctypes.c_uint32), ("stage_ns", ctypes.c_uint32 * 7),
+                ("error", ctypes.c_uint32),
                 ("bundle_id", ctypes.c_uint8 * 32)]
 
     @staticmethod
@@ -91,7 +91,7 @@ def main() -> None:
         for label in ids:
             counts[label] = counts.get(label, 0) + 1
         print(f"scan {header.sequence}: {header.point_count} labels, flags {header.flags}, "
-              f"bundle version {header.bundle_version}, total {header.stage_ns[5] / 1e6:.1f} ms")
+              f"bundle version {header.bundle_version}, total {header.stage_ns[6] / 1e6:.1f} ms")
         print("train id -> points:", dict(sorted(counts.items())))
         return
     sys.exit("no labels within 20 s: is `lidarseg serve` running on this prefix?")

@@ -14,12 +14,12 @@ use tract_onnx::prelude::*;
 
 use crate::bundle::load::LoadedBundle;
 use crate::bundle::manifest::Manifest;
-use crate::class_table::IGNORE_TARGET;
 use crate::classes::TrainId;
+use crate::fork::{Fork, Helper};
 use crate::knn::KnnRefiner;
 use crate::point::Point;
 use crate::projection::{CHANNELS, ProjectionError, ProjectionStats, RangeProjector};
-use crate::unprojection::label_points;
+use crate::unprojection::{LabelScratch, label_points};
 
 use super::network::{Network, NetworkError};
 
@@ -43,25 +43,30 @@ pub enum SegmentError {
     /// A tensor is not the `f32` tensor of the manifest's shape (input or logits).
     #[error("tensor: {0}")]
     Tensor(String),
+    /// The helper thread could not be started.
+    #[error("starting the helper thread: {0}")]
+    Helper(std::io::Error),
 }
 
 /// Time spent in each stage of one [`Segmenter::process`] call.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct StageTimes {
-    /// Projection into the normalised range image (and the copy into the input tensor).
+    /// Projection into the normalised range image (written straight into the input tensor).
     pub project: Duration,
     /// The backbone network.
     pub backbone: Duration,
     /// The head network.
     pub head: Duration,
-    /// Argmax, unprojection / kNN and the class lookup.
-    pub post: Duration,
+    /// Argmax over the logits into the label image.
+    pub argmax: Duration,
+    /// Per-point labels: kNN refinement (or plain unprojection) and the class lookup.
+    pub points: Duration,
 }
 
 impl StageTimes {
     /// The sum of the stages.
     pub fn total(&self) -> Duration {
-        self.project + self.backbone + self.head + self.post
+        self.project + self.backbone + self.head + self.argmax + self.points
     }
 }
 
@@ -87,16 +92,20 @@ pub struct Segmenter {
     ignore: TrainId,
     best: Vec<f32>,
     pixel_channels: Vec<u8>,
-    point_channels: Vec<u8>,
+    scratch: LabelScratch,
+    helper: Option<Helper>,
 }
 
 impl Segmenter {
     /// A segmenter over `bundle`'s networks, refining labels with `knn` when given.
-    /// `ignore` is the train id published for background and for skipped points.
+    /// `ignore` is the train id published for background and for skipped points. With
+    /// `helper`, a second thread takes half of projection, argmax and kNN (the networks run
+    /// as tract's thread setting says).
     pub fn new(
         bundle: LoadedBundle,
         knn: Option<KnnRefiner>,
         ignore: TrainId,
+        helper: bool,
     ) -> Result<Self, SegmentError> {
         let manifest = bundle.manifest;
         let sensor = &manifest.sensor;
@@ -115,7 +124,12 @@ impl Segmenter {
             ignore,
             best: vec![f32::NEG_INFINITY; pixels],
             pixel_channels: vec![0; pixels],
-            point_channels: vec![IGNORE_TARGET; sensor.max_points],
+            scratch: LabelScratch::new(sensor.max_points, image),
+            helper: if helper {
+                Some(Helper::spawn("lidarseg-helper").map_err(SegmentError::Helper)?)
+            } else {
+                None
+            },
             manifest,
         })
     }
@@ -159,38 +173,6 @@ impl Segmenter {
             });
         }
         let t0 = Instant::now();
-        let projection = self.projector.project(points)?;
-        self.fill_input()?;
-        let t1 = Instant::now();
-        let features = self.backbone.run(TValue::from_const(self.input.clone()))?;
-        let t2 = Instant::now();
-        let logits = self.head.run(features)?;
-        let t3 = Instant::now();
-        self.argmax(&logits)?;
-        drop(logits);
-        label_points(
-            &self.projector,
-            &self.pixel_channels,
-            self.knn.as_ref(),
-            &self.channel_to_train,
-            self.ignore,
-            &mut self.point_channels,
-            labels,
-        );
-        let t4 = Instant::now();
-        Ok(ScanOutcome {
-            projection,
-            times: StageTimes {
-                project: t1 - t0,
-                backbone: t2 - t1,
-                head: t3 - t2,
-                post: t4 - t3,
-            },
-        })
-    }
-
-    /// Copies the projector's normalised image into the reused input tensor.
-    fn fill_input(&mut self) -> Result<(), SegmentError> {
         let input = Arc::get_mut(&mut self.input).ok_or_else(|| {
             SegmentError::Tensor("the input tensor is still held by tract".to_string())
         })?;
@@ -200,8 +182,38 @@ impl Segmenter {
         let slice = view
             .as_slice_mut::<f32>()
             .map_err(|e| SegmentError::Tensor(format!("input: {e}")))?;
-        slice.copy_from_slice(self.projector.input());
-        Ok(())
+        let projection = self
+            .projector
+            .project_into(points, &mut self.helper, slice)?;
+        let t1 = Instant::now();
+        let features = self.backbone.run(TValue::from_const(self.input.clone()))?;
+        let t2 = Instant::now();
+        let logits = self.head.run(features)?;
+        let t3 = Instant::now();
+        self.argmax(&logits)?;
+        drop(logits);
+        let t4 = Instant::now();
+        label_points(
+            &self.projector,
+            &self.pixel_channels,
+            self.knn.as_ref(),
+            &self.channel_to_train,
+            self.ignore,
+            &mut self.scratch,
+            labels,
+            &mut self.helper,
+        );
+        let t5 = Instant::now();
+        Ok(ScanOutcome {
+            projection,
+            times: StageTimes {
+                project: t1 - t0,
+                backbone: t2 - t1,
+                head: t3 - t2,
+                argmax: t4 - t3,
+                points: t5 - t4,
+            },
+        })
     }
 
     /// Per pixel, the channel of the largest logit (the first on ties), into
@@ -221,22 +233,30 @@ impl Segmenter {
                 values.len()
             )));
         }
-        self.best.fill(f32::NEG_INFINITY);
-        self.pixel_channels.fill(0);
-        for (c, plane) in values.chunks_exact(pixels).enumerate() {
-            let c = c as u8;
-            for ((best, channel), &v) in self
-                .best
-                .iter_mut()
-                .zip(self.pixel_channels.iter_mut())
-                .zip(plane)
-            {
-                if v > *best {
-                    *best = v;
-                    *channel = c;
-                }
-            }
-        }
+        let mid = pixels / 2;
+        let (best_a, best_b) = self.best.split_at_mut(mid);
+        let (channels_a, channels_b) = self.pixel_channels.split_at_mut(mid);
+        self.helper.join(
+            || argmax_run(values, pixels, 0, best_a, channels_a),
+            || argmax_run(values, pixels, mid, best_b, channels_b),
+        );
         Ok(())
+    }
+}
+
+/// Per pixel `offset..offset + best.len()` of `pixels`-pixel planes of logits `values`: the
+/// channel of the largest logit (the first on ties), and that logit.
+fn argmax_run(values: &[f32], pixels: usize, offset: usize, best: &mut [f32], channels: &mut [u8]) {
+    best.fill(f32::NEG_INFINITY);
+    channels.fill(0);
+    for (c, plane) in values.chunks_exact(pixels).enumerate() {
+        let c = c as u8;
+        let plane = &plane[offset..offset + best.len()];
+        // Branch-free, so that the compiler vectorises it.
+        for ((best, channel), &v) in best.iter_mut().zip(channels.iter_mut()).zip(plane) {
+            let better = v > *best;
+            *best = if better { v } else { *best };
+            *channel = if better { c } else { *channel };
+        }
     }
 }

@@ -29,7 +29,7 @@
 //!                       uint32_t point_count, sensor_id; };                 /* 24 bytes */
 //! struct LabelsHeader { uint64_t sequence, timestamp_ns, age_ns;
 //!                       uint32_t bundle_version, point_count, flags, dropped_before;
-//!                       uint32_t stage_ns[6]; uint32_t error; uint32_t reserved;
+//!                       uint32_t stage_ns[7]; uint32_t error;
 //!                       uint8_t bundle_id[32]; };                           /* 104 bytes */
 //! ```
 
@@ -87,12 +87,24 @@ pub mod stage {
     pub const BACKBONE: usize = 2;
     /// Head network.
     pub const HEAD: usize = 3;
-    /// Argmax, unprojection / kNN, class lookup.
-    pub const POST: usize = 4;
+    /// Argmax over the logits.
+    pub const ARGMAX: usize = 4;
+    /// Per-point labels: kNN refinement (or plain unprojection) and the class lookup.
+    pub const POINTS: usize = 5;
     /// Start of processing to the labels being handed to iceoryx2.
-    pub const TOTAL: usize = 5;
+    pub const TOTAL: usize = 6;
     /// Number of stages.
-    pub const COUNT: usize = 6;
+    pub const COUNT: usize = 7;
+    /// Row names for tables, indexed like the stages.
+    pub const NAMES: [&str; COUNT] = [
+        "receive",
+        "project",
+        "backbone",
+        "head",
+        "argmax",
+        "points/kNN",
+        "total",
+    ];
 }
 
 /// Capacity of [`LabelsHeader::bundle_id`] and [`ClassesMessage::bundle_id`].
@@ -122,8 +134,6 @@ pub struct LabelsHeader {
     pub stage_ns: [u32; stage::COUNT],
     /// An [`errors`] code, when [`flags::ERROR`] is set.
     pub error: u32,
-    /// Zero; keeps the layout free of implicit padding.
-    pub reserved: u32,
     /// The bundle id, UTF-8, NUL-padded (truncated at a character boundary if longer).
     pub bundle_id: [u8; BUNDLE_ID_BYTES],
 }

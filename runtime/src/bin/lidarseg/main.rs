@@ -3,10 +3,15 @@
 //! A thin binary over the `lidarseg_runtime` library: arguments are parsed here, validated
 //! into the library's typed configs, and handed over; each subcommand has its own module.
 
+mod bench;
+mod bench_report;
+mod demo;
+mod drive;
 mod inspect;
 mod project;
 mod replay;
 mod report;
+mod scans;
 mod serve;
 
 use clap::{Parser, Subcommand};
@@ -32,6 +37,12 @@ enum Command {
     /// Publishes a dataset sequence in real time as the vehicle would, receives the labels,
     /// and prints latency percentiles and the running mIoU against the ground truth.
     Replay(replay::ReplayArgs),
+    /// Times a bundle per stage, in-process or over iceoryx2, and compares against a saved
+    /// run: the command a latency regression job runs.
+    Bench(bench::BenchArgs),
+    /// The whole system in one command: generates a small labelled sequence, serves the
+    /// default bundle to a real-time replay of it, prints latency and mIoU, draws a PNG.
+    Demo(demo::DemoArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -44,5 +55,7 @@ fn main() -> anyhow::Result<()> {
         Command::Inspect(args) => inspect::run(args),
         Command::Serve(args) => serve::run(args),
         Command::Replay(args) => replay::run(args),
+        Command::Bench(args) => bench::run(args),
+        Command::Demo(args) => demo::run(args),
     }
 }

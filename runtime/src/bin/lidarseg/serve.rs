@@ -1,8 +1,7 @@
 //! `lidarseg serve`: serves a bundle over iceoryx2 until SIGINT / SIGTERM (or a scan limit).
 
 use std::io::Write;
-use std::path::PathBuf;
-use std::time::Duration;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
@@ -12,6 +11,7 @@ use lidarseg_runtime::engine::segmenter::Segmenter;
 use lidarseg_runtime::ipc::services::ServiceNames;
 use lidarseg_runtime::ipc::wire::stage;
 use lidarseg_runtime::knn::KnnRefiner;
+use lidarseg_runtime::realtime::RealtimeConfig;
 use lidarseg_runtime::runtime_config::RuntimeConfig;
 use lidarseg_runtime::serve::{ServeConfig, Server};
 
@@ -29,30 +29,56 @@ pub struct ServeArgs {
     /// Service name prefix (overrides the config's).
     #[arg(long)]
     prefix: Option<String>,
-    /// Stop after this many scans (benchmarks and tests).
+    /// Stop once this many scans were received or counted as dropped (benchmarks, tests).
     #[arg(long)]
     max_scans: Option<u64>,
 }
 
-/// Runs `serve`.
-pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
-    let mut config = RuntimeConfig::load(&args.config)?;
-    if let Some(prefix) = &args.prefix {
-        config.prefix.clone_from(prefix);
-        config.validate().map_err(|e| e.in_file(&args.config))?;
+/// The runtime config at `config_path` (its prefix replaced by `prefix` when given) and a
+/// segmenter over the bundle at `bundle` configured by it.
+pub fn load_segmenter(
+    bundle: &Path,
+    config_path: &Path,
+    prefix: Option<&str>,
+) -> anyhow::Result<(RuntimeConfig, Segmenter)> {
+    let mut config = RuntimeConfig::load(config_path)?;
+    if let Some(prefix) = prefix {
+        config.prefix = prefix.to_string();
+        config.validate().map_err(|e| e.in_file(config_path))?;
     }
     let classes = DatasetClasses::load(&config.classes)?;
-    let ignore = classes.ignore_id();
-    let loaded = open_full(&args.bundle, config.threads)?;
-    let manifest = loaded.manifest.clone();
+    let loaded = open_full(bundle, config.threads)?;
     let knn = config
         .knn
         .config()
         .map(KnnRefiner::new)
         .transpose()
-        .map_err(|e| e.in_file(&args.config))?;
-    let segmenter = Segmenter::new(loaded, knn, ignore)?;
-    let budget = Duration::from_secs_f64(1.0 / f64::from(manifest.sensor.rate_hz));
+        .map_err(|e| e.in_file(config_path))?;
+    let segmenter = Segmenter::new(loaded, knn, classes.ignore_id(), config.helper_thread)?;
+    Ok((config, segmenter))
+}
+
+/// Applies the configured real-time settings to the calling (serving) thread and says what
+/// the OS refused; serving goes on either way.
+pub fn apply_realtime(realtime: &RealtimeConfig) {
+    if *realtime == RealtimeConfig::default() {
+        return;
+    }
+    let refused = realtime.apply_to_current_thread();
+    for r in &refused {
+        log::warn!("{r}; serving without it");
+        println!("real-time: {r}; serving without it");
+    }
+    if refused.is_empty() {
+        println!("real-time: {realtime:?} applied to the serving thread");
+    }
+}
+
+/// Runs `serve`.
+pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
+    let (config, segmenter) = load_segmenter(&args.bundle, &args.config, args.prefix.as_deref())?;
+    let manifest = segmenter.manifest().clone();
+    let budget = manifest.sensor.scan_period();
     let serve = ServeConfig {
         names: ServiceNames::new(&config.prefix),
         budget,
@@ -70,6 +96,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         config.prefix,
         budget.as_secs_f64() * 1e3
     );
+    apply_realtime(&config.realtime);
     std::io::stdout().flush()?;
     let reason = server.run()?;
     let s = server.stats();
@@ -77,13 +104,11 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         "stopped ({reason:?}): {} scans received, {} labels published, {} dropped, {} errors, {} late, {} send failures, {} silences",
         s.received, s.published, s.dropped, s.errors, s.late, s.send_failures, s.silences
     );
-    let names = ["receive", "project", "backbone", "head", "post", "total"];
-    let rows: Vec<(&str, &_)> = names
+    let rows: Vec<(&str, &_)> = stage::NAMES
         .iter()
         .copied()
         .zip(s.stages.iter())
-        .take(stage::COUNT)
-        .chain([("scan age", &s.age)])
+        .chain([("publish", &s.publish), ("scan age", &s.age)])
         .collect();
     latency_table("per-stage latency (runtime side)", &rows);
     Ok(())

@@ -6,11 +6,11 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use lidarseg_export::render::{RenderOptions, render_scan};
 use lidarseg_export::stats;
 use lidarseg_export::synth::{self, SynthConfig, SynthError};
 use lidarseg_runtime::classes::{DatasetClasses, SplitName};
 use lidarseg_runtime::dataset::Dataset;
+use lidarseg_runtime::render::{RenderOptions, render_scan};
 use lidarseg_runtime::scanfile::ScanReader;
 use lidarseg_runtime::sensor::SensorConfig;
 
@@ -205,7 +205,7 @@ fn other_data_is_not_overwritten_without_force() {
 
 /// The acceptance check on the default dataset, which takes a minute or two in release:
 /// `cargo run --release -p lidarseg-export -- synth --out data/synth`, then
-/// `cargo test -p lidarseg-tests --test synth_dataset -- --ignored`.
+/// `cargo test --workspace --test e2e -- --ignored default_dataset`.
 #[test]
 #[ignore = "needs the default dataset in data/synth (or LIDARSEG_SYNTH_DIR)"]
 fn default_dataset_has_every_class_in_train_and_valid() {

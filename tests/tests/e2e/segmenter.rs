@@ -42,7 +42,7 @@ fn labels_equal_burns_forward_through_the_same_projection() {
     let (model, bundle) = tiny_base_bundle(dir.path());
     let classes = dataset_classes();
     let ignore = classes.ignore_id();
-    let mut segmenter = Segmenter::new(open_full(&bundle, 1).unwrap(), None, ignore).unwrap();
+    let mut segmenter = Segmenter::new(open_full(&bundle, 1).unwrap(), None, ignore, true).unwrap();
     segmenter.warm().unwrap();
 
     let meta = tiny_meta("reference", ClassTable::base(&classes));
@@ -84,7 +84,7 @@ fn labels_equal_burns_forward_through_the_same_projection() {
 fn a_scan_it_cannot_take_is_an_error_and_serving_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let (_, bundle) = tiny_base_bundle(dir.path());
-    let mut segmenter = Segmenter::new(open_full(&bundle, 1).unwrap(), None, 0).unwrap();
+    let mut segmenter = Segmenter::new(open_full(&bundle, 1).unwrap(), None, 0, false).unwrap();
     let max = segmenter.max_points();
 
     let too_many = scan(max + 1, 4);

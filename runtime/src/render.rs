@@ -1,13 +1,14 @@
 //! Pictures of a scan, so that a person can see what a dataset holds: the range image
 //! coloured by class, the same image shaded by range and by remission, and a bird's-eye view
-//! coloured by class, stacked into one PNG with the dataset's class colours.
+//! coloured by class, stacked into one PNG with the dataset's class colours. Export draws
+//! datasets with it, the runtime's demo draws what the served model labelled.
 
 use std::path::{Path, PathBuf};
 
-use lidarseg_runtime::Point;
-use lidarseg_runtime::classes::DatasetClasses;
-use lidarseg_runtime::projection::{EMPTY, Normalization, ProjectionError, RangeProjector};
-use lidarseg_runtime::sensor::SensorConfig;
+use crate::Point;
+use crate::classes::{DatasetClasses, TrainId};
+use crate::projection::{EMPTY, Normalization, ProjectionError, RangeProjector};
+use crate::sensor::SensorConfig;
 
 /// Why a picture could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -106,13 +107,30 @@ fn grey(v: f32) -> [u8; 3] {
     [g, g, g]
 }
 
-/// Renders one labelled scan (raw label ids) of `sensor` into a picture: class range image,
-/// range shading, remission shading, and the bird's-eye view below.
+/// Renders one labelled scan (raw label ids, as in a `.label` file) of `sensor` into a
+/// picture: class range image, range shading, remission shading, and the bird's-eye view
+/// below. Raw ids outside the label map are drawn as unlabelled.
 pub fn render_scan(
     sensor: &SensorConfig,
     classes: &DatasetClasses,
     points: &[Point],
     labels: &[u32],
+    opts: &RenderOptions,
+) -> Result<Image, RenderError> {
+    let map = classes.label_map();
+    let train: Vec<TrainId> = labels
+        .iter()
+        .map(|&l| map.train_of(l).unwrap_or(0))
+        .collect();
+    render_train_ids(sensor, classes, points, &train, opts)
+}
+
+/// [`render_scan`] for labels given as train ids, as the runtime publishes them.
+pub fn render_train_ids(
+    sensor: &SensorConfig,
+    classes: &DatasetClasses,
+    points: &[Point],
+    labels: &[TrainId],
     opts: &RenderOptions,
 ) -> Result<Image, RenderError> {
     if points.len() != labels.len() {
@@ -121,8 +139,7 @@ pub fn render_scan(
             labels: labels.len(),
         });
     }
-    let map = classes.label_map();
-    let colour = |l: u32| classes.colour_rgb(map.train_of(l).unwrap_or(0));
+    let colour = |l: TrainId| classes.colour_rgb(l);
     let mut proj = RangeProjector::new(sensor, Normalization::identity());
     proj.project(points)?;
     let size = proj.image();

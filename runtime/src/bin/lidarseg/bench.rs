@@ -1,0 +1,281 @@
+//! `lidarseg bench`: latency of a bundle on this machine, per stage, in-process (the engine
+//! alone) or over iceoryx2 (a runtime thread serving a vehicle-side publisher and subscriber
+//! in this process, through real shared memory); `--json` saves the figures and `--compare`
+//! fails, naming each figure, when a run regressed against a saved one.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+
+use lidarseg_runtime::classes::DatasetClasses;
+use lidarseg_runtime::engine::segmenter::StageTimes;
+use lidarseg_runtime::ipc::services::ServiceNames;
+use lidarseg_runtime::ipc::wire::stage;
+use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::serve::{ServeConfig, ServeStats, Server};
+use lidarseg_runtime::stats::Histogram;
+
+use super::bench_report::{BenchReport, StageRow, compare};
+use super::drive::{DriveOptions, drive};
+use super::scans::ScanSource;
+use super::serve::{apply_realtime, load_segmenter};
+
+/// Arguments of `bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// The bundle to time.
+    #[arg(long, default_value = "configs/bundles/synth-base")]
+    bundle: PathBuf,
+    /// The runtime config (threads, kNN).
+    #[arg(long, default_value = "configs/runtime.toml")]
+    config: PathBuf,
+    /// A dataset to take scans from (SemanticKITTI layout); without it, a traced street.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// The dataset sequence.
+    #[arg(long, default_value_t = 8)]
+    sequence: u32,
+    /// Scans to time (the sequence is cycled when shorter).
+    #[arg(long, default_value_t = 300)]
+    scans: usize,
+    /// Scans per second (the sensor's rate by default).
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Time the full loop over iceoryx2 instead of the engine alone.
+    #[arg(long)]
+    ipc: bool,
+    /// Write the figures as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Compare against a saved run and fail when a figure regressed.
+    #[arg(long)]
+    compare: Option<PathBuf>,
+    /// Allowed regression, in percent of the baseline figure.
+    #[arg(long, default_value = "10%", value_parser = parse_percent)]
+    tolerance: f64,
+    /// The sensor config (scan buffers).
+    #[arg(long, default_value = "configs/sensors/hdl64.toml")]
+    sensor: PathBuf,
+    /// The dataset classes.
+    #[arg(long, default_value = "configs/semantic-kitti.toml")]
+    classes: PathBuf,
+}
+
+fn parse_percent(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim_end_matches('%')
+        .parse()
+        .map_err(|e| format!("`{s}` is not a percentage: {e}"))?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v / 100.0)
+    } else {
+        Err(format!("`{s}` must be a non-negative percentage"))
+    }
+}
+
+/// Histograms of the stages a bench reports, sized before the first scan.
+struct Stages {
+    rows: Vec<(&'static str, Histogram)>,
+}
+
+impl Stages {
+    fn new(names: &[&'static str]) -> Self {
+        Self {
+            rows: names.iter().map(|&n| (n, Histogram::new())).collect(),
+        }
+    }
+
+    fn record(&mut self, name: &str, d: Duration) {
+        if let Some((_, h)) = self.rows.iter_mut().find(|(n, _)| *n == name) {
+            h.record(d);
+        }
+    }
+
+    fn rows(&self) -> Vec<StageRow> {
+        self.rows
+            .iter()
+            .map(|(name, h)| StageRow::of(name, h))
+            .collect()
+    }
+}
+
+const IN_PROCESS: [&str; 7] = [
+    "project",
+    "backbone",
+    "head",
+    "argmax",
+    "points/kNN",
+    "own stages",
+    "total",
+];
+
+fn record_times(stages: &mut Stages, t: &StageTimes) {
+    stages.record("project", t.project);
+    stages.record("backbone", t.backbone);
+    stages.record("head", t.head);
+    stages.record("argmax", t.argmax);
+    stages.record("points/kNN", t.points);
+    stages.record("own stages", t.project + t.argmax + t.points);
+    stages.record("total", t.total());
+}
+
+/// Times the engine alone on `options.scans` scans at the given rate.
+fn in_process(
+    args: &BenchArgs,
+    source: &mut ScanSource,
+    sensor: &SensorConfig,
+    rate: f64,
+) -> anyhow::Result<BenchReport> {
+    let (_, mut segmenter) = load_segmenter(&args.bundle, &args.config, None)?;
+    segmenter.warm()?;
+    let manifest = segmenter.manifest().clone();
+    let budget = manifest.sensor.scan_period();
+    let mut stages = Stages::new(&IN_PROCESS);
+    let mut labels = vec![0u8; segmenter.max_points()];
+    let (mut points, mut truth) = (Vec::new(), Vec::new());
+    let period = Duration::from_secs_f64(1.0 / rate);
+    let mut misses = 0;
+    let start = Instant::now();
+    for i in 0..args.scans {
+        source.read(i, sensor.max_points, &mut points, &mut truth)?;
+        let due = start + period.mul_f64(i as f64);
+        std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        let outcome = segmenter.process(&points, &mut labels)?;
+        record_times(&mut stages, &outcome.times);
+        if outcome.times.total() > budget {
+            misses += 1;
+        }
+    }
+    Ok(BenchReport::new(
+        &manifest,
+        "in-process",
+        rate,
+        args.scans as u64,
+        stages.rows(),
+        misses,
+        0,
+        0,
+    ))
+}
+
+/// Times the full loop: a runtime thread serving this process's vehicle side over iceoryx2.
+fn over_ipc(
+    args: &BenchArgs,
+    source: &mut ScanSource,
+    sensor: &SensorConfig,
+    classes: &DatasetClasses,
+    rate: f64,
+) -> anyhow::Result<BenchReport> {
+    let prefix = format!("lidarseg-bench-{}", std::process::id());
+    let (config, segmenter) = load_segmenter(&args.bundle, &args.config, Some(&prefix))?;
+    let manifest = segmenter.manifest().clone();
+    let serve = ServeConfig {
+        names: ServiceNames::new(&config.prefix),
+        budget: manifest.sensor.scan_period(),
+        silence: config.silence(),
+        max_scans: Some(args.scans as u64),
+    };
+    let runtime = std::thread::Builder::new()
+        .name("lidarseg-serve".to_string())
+        .spawn(move || -> anyhow::Result<ServeStats> {
+            let mut server = Server::new(segmenter, serve)?;
+            apply_realtime(&config.realtime);
+            server.run()?;
+            Ok(server.stats().clone())
+        })
+        .context("starting the serving thread")?;
+    let options = DriveOptions {
+        names: ServiceNames::new(&prefix),
+        rate,
+        scans: args.scans,
+        max_points: sensor.max_points,
+        wait_for_runtime: Duration::from_secs(60),
+        keep: None,
+        progress: false,
+    };
+    let report = drive(source, classes, &options)?;
+    let served = runtime
+        .join()
+        .map_err(|_| anyhow::anyhow!("the serving thread panicked"))??;
+    let mut rows = vec![StageRow::of("receive", &report.stages[stage::RECEIVE])];
+    for (name, index) in [
+        ("project", stage::PROJECT),
+        ("backbone", stage::BACKBONE),
+        ("head", stage::HEAD),
+        ("argmax", stage::ARGMAX),
+        ("points/kNN", stage::POINTS),
+        ("total", stage::TOTAL),
+    ] {
+        rows.push(StageRow::of(name, &report.stages[index]));
+    }
+    rows.push(StageRow::of("publish", &served.publish));
+    rows.push(StageRow::of("end-to-end", &report.end_to_end));
+    anyhow::ensure!(
+        report.unanswered() == 0,
+        "{} scans got neither labels nor a drop count",
+        report.unanswered()
+    );
+    Ok(BenchReport::new(
+        &manifest,
+        "ipc",
+        rate,
+        report.sent,
+        rows,
+        report.late,
+        report.dropped,
+        report.stale,
+    ))
+}
+
+/// Runs `bench`.
+pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
+    let sensor = SensorConfig::load(&args.sensor)?;
+    let classes = DatasetClasses::load(&args.classes)?;
+    anyhow::ensure!(args.scans > 0, "--scans must be at least 1");
+    let rate = args.rate.unwrap_or(f64::from(sensor.rate_hz));
+    anyhow::ensure!(
+        rate.is_finite() && rate > 0.0,
+        "--rate {rate} must be a positive number of scans per second"
+    );
+    let mut source = match &args.data {
+        Some(root) => ScanSource::dataset(root, args.sequence, None, &classes)?,
+        None => ScanSource::street(&sensor, &classes),
+    };
+    let report = if args.ipc {
+        over_ipc(args, &mut source, &sensor, &classes, rate)?
+    } else {
+        in_process(args, &mut source, &sensor, rate)?
+    };
+    print!("{}", report.table());
+    if let Some(path) = &args.json {
+        report.save(path)?;
+        println!("figures written to {}", path.display());
+    }
+    if let Some(path) = &args.compare {
+        compare_with(&report, path, args.tolerance)?;
+    }
+    Ok(())
+}
+
+fn compare_with(report: &BenchReport, baseline: &Path, tolerance: f64) -> anyhow::Result<()> {
+    let base = BenchReport::load(baseline)?;
+    let regressions = compare(&base, report, tolerance);
+    if regressions.is_empty() {
+        println!(
+            "no figure regressed by more than {:.0}% against {}",
+            tolerance * 100.0,
+            baseline.display()
+        );
+        return Ok(());
+    }
+    for r in &regressions {
+        println!("REGRESSION {r}");
+    }
+    anyhow::bail!(
+        "{} figures regressed by more than {:.0}% against {}",
+        regressions.len(),
+        tolerance * 100.0,
+        baseline.display()
+    )
+}

@@ -1,0 +1,7 @@
+//! End-to-end tests across export and runtime, in one binary: every test binary links burn and
+//! tract, so one binary instead of four saves minutes of linking and gigabytes of disk.
+
+mod bundle;
+mod segmenter;
+mod synth_dataset;
+mod train_base;
