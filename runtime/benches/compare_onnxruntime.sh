@@ -9,7 +9,7 @@
 # current python lacks them).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-bundle=${1:-configs/bundles/synth-base}
+bundle=$(realpath "${1:-configs/bundles/synth-base}")
 threads=${2:-1}
 runs=${3:-30}
 python=python3
