@@ -82,6 +82,78 @@ impl ConfusionMatrix {
         (union > 0).then(|| tp as f64 / union as f64)
     }
 
+    /// The `n` predictions most often given to ground-truth `truth` points, with their
+    /// counts, largest first (where a class's points go).
+    pub fn predictions_of(&self, truth: TrainId, n: usize) -> Vec<(TrainId, u64)> {
+        let row = usize::from(truth) * self.classes;
+        Self::largest((0..self.classes).map(|p| (p, self.counts[row + p])), n)
+    }
+
+    /// The `n` ground-truth classes most often predicted as `predicted`, with their counts,
+    /// largest first (where a class's false positives come from, and its true positives).
+    pub fn truths_of(&self, predicted: TrainId, n: usize) -> Vec<(TrainId, u64)> {
+        let col = usize::from(predicted);
+        Self::largest(
+            (0..self.classes).map(|t| (t, self.counts[t * self.classes + col])),
+            n,
+        )
+    }
+
+    fn largest(cells: impl Iterator<Item = (usize, u64)>, n: usize) -> Vec<(TrainId, u64)> {
+        let mut cells: Vec<(TrainId, u64)> = cells
+            .filter(|&(_, c)| c > 0)
+            .filter_map(|(id, c)| TrainId::try_from(id).ok().map(|id| (id, c)))
+            .collect();
+        cells.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        cells.truncate(n);
+        cells
+    }
+
+    /// For each class of `classes` whose IoU is below `below` (a fraction), where its points
+    /// went and where its predictions came from, as Markdown: what to look at first when a
+    /// class scores low.
+    pub fn weak_classes_markdown(&self, classes: &DatasetClasses, below: f64) -> String {
+        let name = |id: TrainId| classes.name(id).to_string();
+        let share = |cells: Vec<(TrainId, u64)>, total: u64| {
+            cells
+                .iter()
+                .map(|&(id, c)| {
+                    format!(
+                        "{} {:.1}%",
+                        name(id),
+                        100.0 * c as f64 / total.max(1) as f64
+                    )
+                })
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let mut s = String::from(
+            "| class | IoU | its points were predicted as | predictions of it were truly |\n|---|---:|---|---|\n",
+        );
+        for id in 0..self.classes {
+            let Ok(id) = TrainId::try_from(id) else {
+                continue;
+            };
+            let Some(iou) = self.iou(id) else {
+                continue;
+            };
+            if id == self.ignore || iou >= below {
+                continue;
+            }
+            let n = self.classes;
+            let row: u64 = (0..n).map(|p| self.counts[usize::from(id) * n + p]).sum();
+            let col: u64 = (0..n).map(|t| self.counts[t * n + usize::from(id)]).sum();
+            s.push_str(&format!(
+                "| {} | {:.1} | {} | {} |\n",
+                name(id),
+                100.0 * iou,
+                share(self.predictions_of(id, 3), row),
+                share(self.truths_of(id, 3), col)
+            ));
+        }
+        s
+    }
+
     /// Share of counted points predicted correctly.
     pub fn accuracy(&self) -> f64 {
         let n = self.classes;
@@ -195,6 +267,15 @@ mod tests {
         assert!((m.iou(2).unwrap() - 1.0 / 3.0).abs() < 1e-12);
         assert_eq!(m.iou(3), Some(1.0));
         assert!((m.accuracy() - 4.0 / 6.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn confusions_are_ranked_both_ways() {
+        let mut m = ConfusionMatrix::new(4, 0);
+        m.add(&[1, 1, 1, 2, 2, 3], &[1, 2, 2, 2, 3, 2]);
+        assert_eq!(m.predictions_of(1, 3), vec![(2, 2), (1, 1)]);
+        assert_eq!(m.truths_of(2, 2), vec![(1, 2), (2, 1)]);
+        assert!(m.predictions_of(0, 3).is_empty());
     }
 
     #[test]

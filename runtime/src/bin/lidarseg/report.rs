@@ -48,4 +48,6 @@ pub fn print_drive(report: &DriveReport, classes: &DatasetClasses) {
         &rows,
     );
     println!("{}", Scores::of(&report.matrix, classes).to_markdown());
+    println!("classes under 30 IoU:");
+    println!("{}", report.matrix.weak_classes_markdown(classes, 0.30));
 }
