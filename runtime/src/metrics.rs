@@ -113,7 +113,14 @@ impl ConfusionMatrix {
     /// went and where its predictions came from, as Markdown: what to look at first when a
     /// class scores low.
     pub fn weak_classes_markdown(&self, classes: &DatasetClasses, below: f64) -> String {
-        let name = |id: TrainId| classes.name(id).to_string();
+        // A prediction of the ignore id is the model's "none of my classes".
+        let name = |id: TrainId| {
+            if id == self.ignore {
+                "background".to_string()
+            } else {
+                classes.name(id).to_string()
+            }
+        };
         let share = |cells: Vec<(TrainId, u64)>, total: u64| {
             cells
                 .iter()
