@@ -106,6 +106,8 @@ impl Tally {
         let Some(pending) = self.pending.remove(&h.sequence) else {
             return;
         };
+        // Older scans still waiting were dropped: the runtime only takes the newest.
+        self.pending.retain(|&sequence, _| sequence > h.sequence);
         let r = &mut self.report;
         r.labelled += 1;
         r.dropped += u64::from(h.dropped_before);
