@@ -180,8 +180,6 @@ impl Server {
             labels_event,
             stats: ServeStats {
                 stages: (0..stage::COUNT).map(|_| Histogram::new()).collect(),
-                age: Histogram::new(),
-                publish: Histogram::new(),
                 ..ServeStats::default()
             },
             last_sequence: None,

@@ -74,32 +74,7 @@ fn parse_percent(s: &str) -> Result<f64, String> {
     }
 }
 
-/// Histograms of the stages a bench reports, sized before the first scan.
-struct Stages {
-    rows: Vec<(&'static str, Histogram)>,
-}
-
-impl Stages {
-    fn new(names: &[&'static str]) -> Self {
-        Self {
-            rows: names.iter().map(|&n| (n, Histogram::new())).collect(),
-        }
-    }
-
-    fn record(&mut self, name: &str, d: Duration) {
-        if let Some((_, h)) = self.rows.iter_mut().find(|(n, _)| *n == name) {
-            h.record(d);
-        }
-    }
-
-    fn rows(&self) -> Vec<StageRow> {
-        self.rows
-            .iter()
-            .map(|(name, h)| StageRow::of(name, h))
-            .collect()
-    }
-}
-
+/// The rows of the in-process table, in the order of [`stage_values`].
 const IN_PROCESS: [&str; 7] = [
     "project",
     "backbone",
@@ -110,14 +85,17 @@ const IN_PROCESS: [&str; 7] = [
     "total",
 ];
 
-fn record_times(stages: &mut Stages, t: &StageTimes) {
-    stages.record("project", t.project);
-    stages.record("backbone", t.backbone);
-    stages.record("head", t.head);
-    stages.record("argmax", t.argmax);
-    stages.record("points/kNN", t.points);
-    stages.record("own stages", t.project + t.argmax + t.points);
-    stages.record("total", t.total());
+/// One scan's value for each row of [`IN_PROCESS`].
+fn stage_values(t: &StageTimes) -> [Duration; 7] {
+    [
+        t.project,
+        t.backbone,
+        t.head,
+        t.argmax,
+        t.points,
+        t.project + t.argmax + t.points,
+        t.total(),
+    ]
 }
 
 /// Times the engine alone on `options.scans` scans at the given rate.
@@ -131,7 +109,7 @@ fn in_process(
     segmenter.warm()?;
     let manifest = segmenter.manifest().clone();
     let budget = manifest.sensor.scan_period();
-    let mut stages = Stages::new(&IN_PROCESS);
+    let mut stages: [Histogram; 7] = std::array::from_fn(|_| Histogram::new());
     let mut labels = vec![0u8; segmenter.max_points()];
     let (mut points, mut truth) = (Vec::new(), Vec::new());
     let period = Duration::from_secs_f64(1.0 / rate);
@@ -142,7 +120,9 @@ fn in_process(
         let due = start + period.mul_f64(i as f64);
         std::thread::sleep(due.saturating_duration_since(Instant::now()));
         let outcome = segmenter.process(&points, &mut labels)?;
-        record_times(&mut stages, &outcome.times);
+        for (h, d) in stages.iter_mut().zip(stage_values(&outcome.times)) {
+            h.record(d);
+        }
         if outcome.times.total() > budget {
             misses += 1;
         }
@@ -152,7 +132,11 @@ fn in_process(
         "in-process",
         rate,
         args.scans as u64,
-        stages.rows(),
+        IN_PROCESS
+            .iter()
+            .zip(&stages)
+            .map(|(name, h)| StageRow::of(name, h))
+            .collect(),
         misses,
         0,
         0,
@@ -198,17 +182,11 @@ fn over_ipc(
     let served = runtime
         .join()
         .map_err(|_| anyhow::anyhow!("the serving thread panicked"))??;
-    let mut rows = vec![StageRow::of("receive", &report.stages[stage::RECEIVE])];
-    for (name, index) in [
-        ("project", stage::PROJECT),
-        ("backbone", stage::BACKBONE),
-        ("head", stage::HEAD),
-        ("argmax", stage::ARGMAX),
-        ("points/kNN", stage::POINTS),
-        ("total", stage::TOTAL),
-    ] {
-        rows.push(StageRow::of(name, &report.stages[index]));
-    }
+    let mut rows: Vec<StageRow> = stage::NAMES
+        .iter()
+        .zip(&report.stages)
+        .map(|(name, h)| StageRow::of(name, h))
+        .collect();
     rows.push(StageRow::of("publish", &served.publish));
     rows.push(StageRow::of("end-to-end", &report.end_to_end));
     anyhow::ensure!(

@@ -73,7 +73,7 @@ pub struct DriveReport {
 impl DriveReport {
     /// Scans neither labelled nor reported dropped: lost, which must never happen.
     pub fn unanswered(&self) -> u64 {
-        self.sent - self.labelled - self.dropped
+        self.sent.saturating_sub(self.labelled + self.dropped)
     }
 
     /// The bundle that labelled the scans, as `id version N`.
