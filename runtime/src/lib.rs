@@ -33,6 +33,7 @@ pub mod sensor;
 pub mod serve;
 pub mod stats;
 pub mod street;
+pub mod swap;
 pub mod unprojection;
 
 pub use point::Point;

@@ -111,6 +111,31 @@ fn fifo_current_thread(priority: i32) -> std::io::Result<()> {
     }
 }
 
+/// Gives the calling thread the lowest scheduling priority (nice 19), for work that must not
+/// take CPU from serving: building and warming a model to swap in. Irreversible for the
+/// thread without privileges, so call it on a thread made for that work. Threads it spawns
+/// inherit the priority.
+#[cfg(target_os = "linux")]
+pub fn lower_current_thread_priority() -> std::io::Result<()> {
+    // SAFETY: plain system calls on the calling thread's id; Linux keeps the nice value per
+    // thread.
+    let rc = unsafe {
+        let tid = libc::gettid();
+        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19)
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// Gives the calling thread the lowest scheduling priority (unsupported off Linux).
+#[cfg(not(target_os = "linux"))]
+pub fn lower_current_thread_priority() -> std::io::Result<()> {
+    Err(std::io::Error::from(std::io::ErrorKind::Unsupported))
+}
+
 #[cfg(not(target_os = "linux"))]
 fn pin_current_thread(_cpu: usize) -> std::io::Result<()> {
     Err(std::io::Error::from(std::io::ErrorKind::Unsupported))
@@ -137,6 +162,24 @@ mod tests {
             fifo_priority: Some(0),
         };
         assert_eq!(bad.validate().unwrap_err().key, "realtime.fifo_priority");
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_lowered_thread_runs_at_nice_19_and_its_spawner_keeps_its_priority() {
+        let nice = || {
+            // SAFETY: reads the calling thread's nice value.
+            unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) }
+        };
+        let before = nice();
+        let lowered = std::thread::spawn(move || {
+            lower_current_thread_priority().unwrap();
+            nice()
+        })
+        .join()
+        .unwrap();
+        assert_eq!(lowered, 19);
+        assert_eq!(nice(), before);
     }
 
     #[test]

@@ -55,6 +55,9 @@ pub struct RuntimeConfig {
     pub silence_ms: u64,
     /// The dataset classes file.
     pub classes: PathBuf,
+    /// The only directory `load` requests may take bundles from (created at start when
+    /// missing); `lidarseg-export deploy` copies bundles into it.
+    pub bundle_root: PathBuf,
     /// kNN refinement.
     pub knn: KnnSettings,
     /// Real-time placement of the serving thread (all keys optional; absent = off).
@@ -83,6 +86,9 @@ impl RuntimeConfig {
                 "threads",
                 format!("{} is not in 1..=16", self.threads),
             ));
+        }
+        if self.bundle_root.as_os_str().is_empty() {
+            return Err(InvalidValue::new("bundle_root", "must name a directory"));
         }
         if self.silence_ms == 0 {
             return Err(InvalidValue::new("silence_ms", "must be positive"));

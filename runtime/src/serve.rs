@@ -13,11 +13,14 @@
 //! labels message. Every scan received ends as labels (possibly flagged late or error) or as
 //! a counted drop.
 
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::server::Server as ControlServer;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
@@ -25,10 +28,15 @@ use iceoryx2::sample::Sample;
 use iceoryx2::waitset::WaitSetRunResult;
 
 use crate::engine::segmenter::{SegmentError, Segmenter};
+use crate::ipc::control::{ControlRequest, ControlResponse, LatencySummary, answer, command};
 use crate::ipc::services::{self, IpcError, ServiceNames, now_ns, port_error};
-use crate::ipc::wire::{ClassesMessage, LabelsHeader, ScanHeader, errors, fixed_str, flags, stage};
+use crate::ipc::wire::{
+    ClassesMessage, LabelsHeader, ScanHeader, errors, fixed_str, flags, read_fixed_str, stage,
+};
 use crate::point::Point;
 use crate::stats::Histogram;
+use crate::swap::loader::{Loader, LoaderSettings, Outcome};
+use crate::swap::{Model, SwapError};
 
 /// How the server runs.
 #[derive(Debug, Clone)]
@@ -45,6 +53,10 @@ pub struct ServeConfig {
     /// benchmarks, the demo): the last scan of a sequence of that length is never dropped, so
     /// the run ends on it. `None` serves until SIGINT or SIGTERM.
     pub max_scans: Option<u64>,
+    /// The directory of the bundle served first (reported by `status`).
+    pub bundle_dir: PathBuf,
+    /// How `load` builds new models; `None` refuses every `load` (no bundle root).
+    pub loader: Option<LoaderSettings>,
 }
 
 /// Why serving could not start or stopped with an error.
@@ -62,6 +74,9 @@ pub enum ServeError {
     /// Waiting for events failed.
     #[error("waiting for scans: {0}")]
     Wait(String),
+    /// The loader thread could not be started.
+    #[error("starting the loader: {0}")]
+    Loader(#[from] SwapError),
 }
 
 /// Counters and histograms of a serving run.
@@ -87,6 +102,10 @@ pub struct ServeStats {
     pub age: Histogram,
     /// Handing the labels to iceoryx2 and notifying the vehicle (after `total`).
     pub publish: Histogram,
+    /// Scan timestamp to labels handed over (the sender's and the runtime's clocks).
+    pub end_to_end: Histogram,
+    /// Models swapped in (loads and rollbacks).
+    pub swaps: u32,
 }
 
 /// Why [`Server::run`] returned.
@@ -110,13 +129,29 @@ struct Core {
     bundle_version: u32,
 }
 
+type ControlRequestIn = ActiveRequest<ipc::Service, ControlRequest, (), ControlResponse, ()>;
+
+/// The `control` side of the server: requests, the loader, the swap in progress.
+struct Control {
+    server: ControlServer<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    loader: Option<Loader>,
+    /// The `load` or `rollback` request waiting for the loader's outcome.
+    pending: Option<ControlRequestIn>,
+    /// The served bundle's directory.
+    dir: PathBuf,
+    /// Verifying, building and warming the model of the last swap.
+    last_load: Duration,
+}
+
 /// A runtime serving one bundle under one prefix.
 pub struct Server {
     node: Node<ipc::Service>,
     scans: Subscriber<ipc::Service, [Point], ScanHeader>,
     scans_event: Listener<ipc::Service>,
     classes: Publisher<ipc::Service, ClassesMessage, ()>,
+    control_event: Listener<ipc::Service>,
     core: Core,
+    control: Control,
     config: ServeConfig,
 }
 
@@ -133,9 +168,9 @@ fn publisher_error(names: &ServiceNames, service: &str, e: PublisherCreateError)
 }
 
 impl Server {
-    /// Opens the services under `config.names`, warms `segmenter` and publishes its class
-    /// table. Refused when another runtime serves the same prefix.
-    pub fn new(mut segmenter: Segmenter, config: ServeConfig) -> Result<Self, ServeError> {
+    /// Opens the services under `config.names`, warms `segmenter`, publishes its class
+    /// table and starts the loader. Refused when another runtime serves the same prefix.
+    pub fn new(mut segmenter: Segmenter, mut config: ServeConfig) -> Result<Self, ServeError> {
         let names = &config.names;
         let node = services::node(&format!("lidarseg-runtime-{}", std::process::id()))?;
         let labels = services::labels(&node, names)?
@@ -160,6 +195,14 @@ impl Server {
             .publisher_builder()
             .create()
             .map_err(|e| publisher_error(names, &names.classes, e))?;
+        let control = services::control(&node, names)?
+            .server_builder()
+            .create()
+            .map_err(|e| port_error(&names.control, "server", e))?;
+        let control_event = services::event(&node, &names.control_event)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_error(&names.control_event, "listener", e))?;
         segmenter.warm()?;
         let manifest = segmenter.manifest();
         let table = ClassesMessage::of(
@@ -171,6 +214,40 @@ impl Server {
         classes
             .send_copy(table)
             .map_err(|e| port_error(&names.classes, "publisher", e))?;
+        let loader = match config.loader.take() {
+            Some(settings) => {
+                let wake_name = names.control_event.clone();
+                let pid = std::process::id();
+                Some(Loader::spawn(settings, &segmenter, move || {
+                    let notifier =
+                        services::node(&format!("lidarseg-loader-{pid}")).and_then(|node| {
+                            let n = services::event(&node, &wake_name)?
+                                .notifier_builder()
+                                .create()
+                                .map_err(|e| port_error(&wake_name, "notifier", e))?;
+                            Ok((node, n))
+                        });
+                    if let Err(e) = &notifier {
+                        log::error!(
+                            "the loader cannot wake the serving thread: {e}; swaps wait for the next tick"
+                        );
+                    }
+                    move || {
+                        if let Ok((_, n)) = &notifier {
+                            let _ = n.notify();
+                        }
+                    }
+                })?)
+            }
+            None => None,
+        };
+        let control = Control {
+            server: control,
+            loader,
+            pending: None,
+            dir: config.bundle_dir.clone(),
+            last_load: Duration::ZERO,
+        };
         let core = Core {
             bundle_id: fixed_str(&manifest.bundle.id),
             bundle_version: manifest.bundle.version,
@@ -189,7 +266,9 @@ impl Server {
             scans,
             scans_event,
             classes,
+            control_event,
             core,
+            control,
             config,
         })
     }
@@ -206,7 +285,9 @@ impl Server {
             scans,
             scans_event,
             classes,
+            control_event,
             core,
+            control,
             config,
         } = self;
         let waitset = WaitSetBuilder::new()
@@ -217,6 +298,9 @@ impl Server {
             .map_err(|e| ServeError::Wait(format!("{e:?}")))?;
         let tick = waitset
             .attach_interval(Duration::from_millis(500))
+            .map_err(|e| ServeError::Wait(format!("{e:?}")))?;
+        let control_guard = waitset
+            .attach_notification(&*control_event)
             .map_err(|e| ServeError::Wait(format!("{e:?}")))?;
         let mut stop = None;
         let mut silent = false;
@@ -250,9 +334,14 @@ impl Server {
                     );
                 }
                 let _ = node.try_cleanup_dead_nodes();
+            } else if id.has_event_from(&control_guard) {
+                let _ = control_event.try_wait(|_| {});
+                control.poll(core, classes);
             } else if id.has_event_from(&tick) {
                 // Late joiners of `classes` get the table on the next connection update.
                 let _ = classes.update_connections();
+                // A swap whose wake-up was lost is still picked up.
+                control.poll(core, classes);
             }
             CallbackProgression::Continue
         };
@@ -263,6 +352,124 @@ impl Server {
             WaitSetRunResult::StopRequest => StopReason::ScanLimit,
             _ => StopReason::Signal,
         }))
+    }
+}
+
+impl Control {
+    /// Between two scans: applies a ready model, then answers waiting requests.
+    fn poll(&mut self, core: &mut Core, classes: &Publisher<ipc::Service, ClassesMessage, ()>) {
+        if let Some(outcome) = self.loader.as_ref().and_then(Loader::try_outcome) {
+            let (code, message) = self.finish(outcome, core, classes);
+            if let Some(request) = self.pending.take() {
+                let _ = request.send_copy(self.response(core, code, &message));
+            }
+        }
+        while let Ok(Some(request)) = self.server.receive() {
+            self.handle(request, core);
+        }
+    }
+
+    /// Answers or starts one request.
+    fn handle(&mut self, request: ControlRequestIn, core: &Core) {
+        let payload = *request.payload();
+        let start = |loader: &Loader| match payload.command {
+            command::LOAD => loader.load(std::path::Path::new(&read_fixed_str(&payload.path))),
+            _ => loader.rollback(),
+        };
+        let (code, message) = match payload.command {
+            command::STATUS => (answer::OK, String::new()),
+            command::LOAD | command::ROLLBACK => match (&self.loader, &self.pending) {
+                (None, _) => (
+                    answer::REFUSED,
+                    "live swap is off: the runtime has no bundle root (`bundle_root` in its config)".to_string(),
+                ),
+                (Some(_), Some(_)) => (
+                    answer::BUSY,
+                    "another load or rollback is in progress".to_string(),
+                ),
+                (Some(loader), None) => match start(loader) {
+                    Ok(()) => {
+                        self.pending = Some(request);
+                        return;
+                    }
+                    Err(e) => (answer::REFUSED, e.to_string()),
+                },
+            },
+            other => (answer::BAD_REQUEST, format!("unknown command {other}")),
+        };
+        let _ = request.send_copy(self.response(core, code, &message));
+    }
+
+    /// Applies a loader outcome; returns the answer for the request that asked for it.
+    fn finish(
+        &mut self,
+        outcome: Outcome,
+        core: &mut Core,
+        classes: &Publisher<ipc::Service, ClassesMessage, ()>,
+    ) -> (u32, String) {
+        let ready = match outcome {
+            Ok(ready) => ready,
+            Err(e) => return (answer::REFUSED, e.to_string()),
+        };
+        let kind = match (&ready.model, ready.rollback) {
+            (_, true) => "rolled back to",
+            (Model::Full(_), false) => "loaded",
+            (Model::Head(_), false) => "swapped in the head of",
+        };
+        let replaced = ready.model.apply(&mut core.segmenter);
+        let manifest = core.segmenter.manifest();
+        core.bundle_id = fixed_str(&manifest.bundle.id);
+        core.bundle_version = manifest.bundle.version;
+        core.stats.swaps += 1;
+        if let Some(table) = ClassesMessage::of(
+            &manifest.classes,
+            &manifest.bundle.id,
+            manifest.bundle.version,
+        ) {
+            let _ = classes.send_copy(table);
+        }
+        let message = format!(
+            "{kind} `{}` version {} ({} classes) from {}; built in {:.0} ms",
+            manifest.bundle.id,
+            manifest.bundle.version,
+            manifest.classes.len(),
+            ready.dir.display(),
+            ready.took.as_secs_f64() * 1e3
+        );
+        log::info!("{message}");
+        let old_dir = std::mem::replace(&mut self.dir, ready.dir);
+        self.last_load = ready.took;
+        if let Some(loader) = &self.loader {
+            let _ = loader.retire(replaced, old_dir);
+        }
+        (answer::OK, message)
+    }
+
+    /// The answer `code` with `message` and the current state.
+    fn response(&self, core: &Core, code: u32, message: &str) -> ControlResponse {
+        let manifest = core.segmenter.manifest();
+        let s = &core.stats;
+        ControlResponse {
+            answer: code,
+            swaps: s.swaps,
+            message: fixed_str(message),
+            bundle_dir: fixed_str(&self.dir.to_string_lossy()),
+            backbone_id: fixed_str(&manifest.bundle.backbone_id),
+            received: s.received,
+            published: s.published,
+            dropped: s.dropped,
+            errors: s.errors,
+            late: s.late,
+            total: LatencySummary::of(&s.stages[stage::TOTAL]),
+            end_to_end: LatencySummary::of(&s.end_to_end),
+            last_load_ns: u64::try_from(self.last_load.as_nanos()).unwrap_or(u64::MAX),
+            classes: ClassesMessage::of(
+                &manifest.classes,
+                &manifest.bundle.id,
+                manifest.bundle.version,
+            )
+            .unwrap_or_default(),
+        }
     }
 }
 
@@ -346,6 +553,9 @@ impl Core {
         }
         let _ = self.labels_event.notify();
         let publish = start.elapsed().saturating_sub(total);
+        self.stats.end_to_end.record(Duration::from_nanos(
+            now_ns().saturating_sub(header.timestamp_ns),
+        ));
         self.stats.published += 1;
         self.stats.publish.record(publish);
         for (h, &v) in self.stats.stages.iter_mut().zip(&stage_ns) {

@@ -1,5 +1,6 @@
 //! Command-line parsing, one module per subcommand.
 
+mod deploy;
 mod eval;
 mod export;
 mod render;
@@ -31,6 +32,9 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Writes a run's latest checkpoint as an ONNX model bundle (or a head-only bundle).
     Export(export::ExportArgs),
+    /// Copies a bundle atomically into a running runtime's bundle root and asks it to load
+    /// the bundle; prints the runtime's answer.
+    Deploy(deploy::DeployArgs),
 }
 
 /// Runs the parsed command.
@@ -42,5 +46,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::TrainBase(a) => train::run(&a),
         Command::Eval(a) => eval::run(&a),
         Command::Export(a) => export::run(&a),
+        Command::Deploy(a) => deploy::run(&a),
     }
 }

@@ -174,9 +174,10 @@ impl Target {
     }
 }
 
-/// SalsaNext's class weights: `w_c = 1 / (f_c + 0.001)` with `f` the class frequencies
-/// normalised to sum to 1 (so counts or fractions both work), and `w_c = 0` for ignored ids.
-pub fn class_weights(freqs: &[f64], ignored: &[usize]) -> Result<Vec<f32>, LossError> {
+/// Class weights `w_c = (1 / (f_c + 0.001))^power` with `f` the class frequencies normalised to
+/// sum to 1 (so counts or fractions both work), and `w_c = 0` for ignored ids. `power = 1` is
+/// SalsaNext's weighting; a smaller power softens it where rare classes are extremely rare.
+pub fn class_weights(freqs: &[f64], ignored: &[usize], power: f64) -> Result<Vec<f32>, LossError> {
     /// SalsaNext's `epsilon_w`.
     const EPSILON_W: f64 = 0.001;
     if let Some((index, &value)) = freqs
@@ -203,7 +204,7 @@ pub fn class_weights(freqs: &[f64], ignored: &[usize]) -> Result<Vec<f32>, LossE
             if ignored.contains(&i) {
                 0.0
             } else {
-                (1.0 / (f / total + EPSILON_W)) as f32
+                (1.0 / (f / total + EPSILON_W)).powf(power) as f32
             }
         })
         .collect())
@@ -228,18 +229,31 @@ mod tests {
 
     #[test]
     fn class_weights_match_salsanext() {
-        let w = class_weights(&[0.5, 0.25, 0.25, 0.0], &[0]).unwrap();
+        let w = class_weights(&[0.5, 0.25, 0.25, 0.0], &[0], 1.0).unwrap();
         assert_eq!(w[0], 0.0);
         assert!((w[1] - 1.0 / 0.251).abs() < 1e-4);
         assert!((w[3] - 1000.0).abs() < 1e-2);
         // Counts give the same weights as fractions.
-        assert_eq!(class_weights(&[50.0, 25.0, 25.0, 0.0], &[0]).unwrap(), w);
+        assert_eq!(
+            class_weights(&[50.0, 25.0, 25.0, 0.0], &[0], 1.0).unwrap(),
+            w
+        );
         assert!(matches!(
-            class_weights(&[0.5, -1.0], &[]),
+            class_weights(&[0.5, -1.0], &[], 1.0),
             Err(LossError::Frequency { index: 1, .. })
         ));
-        assert!(class_weights(&[0.5], &[3]).is_err());
-        assert!(class_weights(&[], &[]).is_err());
+        assert!(class_weights(&[0.5], &[3], 1.0).is_err());
+        assert!(class_weights(&[], &[], 1.0).is_err());
+    }
+
+    #[test]
+    fn the_weight_power_softens_the_ratio_of_rare_to_common() {
+        let freqs = [0.999, 0.001];
+        let full = class_weights(&freqs, &[], 1.0).unwrap();
+        let sqrt = class_weights(&freqs, &[], 0.5).unwrap();
+        assert!((sqrt[0] - full[0].sqrt()).abs() < 1e-5);
+        assert!((sqrt[1] - full[1].sqrt()).abs() < 1e-3);
+        assert!(sqrt[1] / sqrt[0] < full[1] / full[0]);
     }
 
     #[test]

@@ -209,7 +209,7 @@ pub struct DataStats {
     pub normalization: Normalization,
     /// Points per output channel in the training scans.
     pub channel_points: Vec<u64>,
-    /// Cross-entropy weight per output channel, 1 / (f + 0.001).
+    /// Cross-entropy weight per output channel, (1 / (f + 0.001))^p (`loss.class_weight_power`).
     pub class_weights: Vec<f32>,
 }
 
@@ -264,7 +264,7 @@ pub fn train_base(
             }
         }
         let freqs: Vec<f64> = channel_points.iter().map(|&n| n as f64).collect();
-        let class_weights = class_weights(&freqs, &[])?;
+        let class_weights = class_weights(&freqs, &[], config.loss.class_weight_power)?;
         let stats = DataStats {
             normalization,
             channel_points,

@@ -30,6 +30,26 @@ pub struct TrainConfig {
     pub loader: LoaderSettings,
     /// Validation during training.
     pub eval: EvalSettings,
+    /// Loss settings; absent in configs written before the table existed (SalsaNext's).
+    #[serde(default)]
+    pub loss: LossSettings,
+}
+
+/// How the base loss weighs classes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossSettings {
+    /// Exponent of the cross-entropy class weights `(1 / (f + 0.001))^p`: 1 is SalsaNext's
+    /// weighting, 0.5 its square root.
+    pub class_weight_power: f64,
+}
+
+impl Default for LossSettings {
+    fn default() -> Self {
+        Self {
+            class_weight_power: 1.0,
+        }
+    }
 }
 
 /// The data side of training.
@@ -167,6 +187,14 @@ impl TrainConfig {
         };
         positive("optim.lr", o.lr)?;
         positive("optim.lr_decay", o.lr_decay)?;
+        if !(self.loss.class_weight_power.is_finite()
+            && (0.0..=1.0).contains(&self.loss.class_weight_power))
+        {
+            return Err(InvalidValue::new(
+                "loss.class_weight_power",
+                format!("{} must lie in [0, 1]", self.loss.class_weight_power),
+            ));
+        }
         for (key, v) in [
             ("optim.momentum", o.momentum),
             ("optim.weight_decay", o.weight_decay),

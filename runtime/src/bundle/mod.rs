@@ -12,6 +12,7 @@ pub mod hash;
 pub mod inspect;
 pub mod load;
 pub mod manifest;
+pub mod root;
 pub mod verify;
 
 /// Why [`open_full`] refused a bundle.

@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 
 use tract_onnx::prelude::*;
 
-use crate::bundle::load::LoadedBundle;
-use crate::bundle::manifest::Manifest;
+use crate::bundle::load::{LoadedBundle, LoadedHead};
+use crate::bundle::manifest::{Manifest, NetworkSpec};
 use crate::classes::TrainId;
 use crate::fork::{Fork, Helper};
 use crate::knn::KnnRefiner;
@@ -79,6 +79,38 @@ pub struct ScanOutcome {
     pub times: StageTimes,
 }
 
+/// A head-only bundle's head, ready to replace a segmenter's head: warmed, with its class
+/// lookup built, so that [`Segmenter::swap_head`] only moves values.
+#[derive(Debug)]
+pub struct ReadyHead {
+    /// The manifest the segmenter reports after the swap: the head bundle's, with the
+    /// backbone spec of the backbone it runs on.
+    pub manifest: Manifest,
+    head: Network,
+    channel_to_train: Vec<TrainId>,
+}
+
+impl ReadyHead {
+    /// The head of a head-only bundle, its manifest completed with `backbone` (the spec of
+    /// the loaded backbone), warmed on zero features.
+    pub fn new(bundle: LoadedHead, backbone: Option<NetworkSpec>) -> Result<Self, SegmentError> {
+        let mut manifest = bundle.manifest;
+        manifest.backbone = backbone;
+        let mut head = bundle.head;
+        let features = Tensor::zero::<f32>(head.input_shape())
+            .map_err(|e| SegmentError::Tensor(format!("features: {e}")))?;
+        let features = Arc::new(features);
+        for _ in 0..2 {
+            head.run(TValue::from_const(features.clone()))?;
+        }
+        Ok(Self {
+            channel_to_train: manifest.classes.channel_to_train(),
+            manifest,
+            head,
+        })
+    }
+}
+
 /// A loaded bundle ready to label scans.
 #[derive(Debug)]
 pub struct Segmenter {
@@ -139,6 +171,21 @@ impl Segmenter {
         &self.manifest
     }
 
+    /// The shape of the backbone's features (a new head's input).
+    pub fn features_shape(&self) -> &[usize] {
+        self.backbone.output_shape()
+    }
+
+    /// Replaces the head, class table and manifest by `head`'s, between two scans; returns
+    /// the replaced ones as a [`ReadyHead`] (for a rollback, or to be dropped off the
+    /// serving thread). Moves values only: no allocation, no tract work.
+    pub fn swap_head(&mut self, mut head: ReadyHead) -> ReadyHead {
+        std::mem::swap(&mut self.head, &mut head.head);
+        std::mem::swap(&mut self.channel_to_train, &mut head.channel_to_train);
+        std::mem::swap(&mut self.manifest, &mut head.manifest);
+        head
+    }
+
     /// The train id published for background and for skipped points.
     pub fn ignore(&self) -> TrainId {
         self.ignore
@@ -152,11 +199,7 @@ impl Segmenter {
     /// Runs both networks twice on an empty image, so that the first real scan does not pay
     /// for tract's lazy set-up.
     pub fn warm(&mut self) -> Result<(), SegmentError> {
-        for _ in 0..2 {
-            let features = self.backbone.run(TValue::from_const(self.input.clone()))?;
-            self.head.run(features)?;
-        }
-        Ok(())
+        warm_pair(&mut self.backbone, &mut self.head, self.input.clone())
     }
 
     /// Labels `points` into `labels[..points.len()]`: one train id per point, the ignore id
@@ -242,6 +285,27 @@ impl Segmenter {
         );
         Ok(())
     }
+}
+
+/// Runs `backbone` then `head` twice on `input`.
+fn warm_pair(
+    backbone: &mut Network,
+    head: &mut Network,
+    input: Arc<Tensor>,
+) -> Result<(), SegmentError> {
+    for _ in 0..2 {
+        let features = backbone.run(TValue::from_const(input.clone()))?;
+        head.run(features)?;
+    }
+    Ok(())
+}
+
+/// Runs a loaded bundle's networks twice on an empty image, as [`Segmenter::warm`] does,
+/// before a segmenter is made of them (the loader warms off the serving thread).
+pub fn warm_networks(bundle: &mut LoadedBundle) -> Result<(), SegmentError> {
+    let input = Tensor::zero::<f32>(bundle.backbone.input_shape())
+        .map_err(|e| SegmentError::Tensor(format!("input: {e}")))?;
+    warm_pair(&mut bundle.backbone, &mut bundle.head, Arc::new(input))
 }
 
 /// Per pixel `offset..offset + best.len()` of `pixels`-pixel planes of logits `values`: the

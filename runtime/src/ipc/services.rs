@@ -8,6 +8,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use crate::point::Point;
 
+use super::control::{ControlRequest, ControlResponse};
 use super::wire::{ClassesMessage, LabelsHeader, ScanHeader};
 
 /// The `scans` service.
@@ -16,7 +17,15 @@ pub type ScanService = PortFactory<ipc::Service, [Point], ScanHeader>;
 pub type LabelsService = PortFactory<ipc::Service, [u8], LabelsHeader>;
 /// The `classes` service.
 pub type ClassesService = PortFactory<ipc::Service, ClassesMessage, ()>;
-/// An event service (`scans/event`, `labels/event`).
+/// The `control` service.
+pub type ControlService = iceoryx2::service::port_factory::request_response::PortFactory<
+    ipc::Service,
+    ControlRequest,
+    (),
+    ControlResponse,
+    (),
+>;
+/// An event service (`scans/event`, `labels/event`, `control/event`).
 pub type EventService = EventFactory<ipc::Service>;
 
 /// Why a node, service or port could not be set up.
@@ -44,7 +53,7 @@ pub enum IpcError {
     Port {
         /// The service name.
         service: String,
-        /// `publisher`, `subscriber`, `notifier` or `listener`.
+        /// `publisher`, `subscriber`, `notifier`, `listener`, `client` or `server`.
         port: &'static str,
         /// iceoryx2's reason.
         reason: String,
@@ -85,6 +94,10 @@ pub struct ServiceNames {
     pub labels_event: String,
     /// `prefix/classes`.
     pub classes: String,
+    /// `prefix/control`.
+    pub control: String,
+    /// `prefix/control/event`.
+    pub control_event: String,
 }
 
 impl ServiceNames {
@@ -97,6 +110,8 @@ impl ServiceNames {
             labels: format!("{prefix}/labels"),
             labels_event: format!("{prefix}/labels/event"),
             classes: format!("{prefix}/classes"),
+            control: format!("{prefix}/control"),
+            control_event: format!("{prefix}/control/event"),
         }
     }
 }
@@ -170,6 +185,21 @@ pub fn classes(
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|e| service_error(&names.classes)(format!("{e:?}")))
+}
+
+/// `control`: one server (the runtime), a few clients, each with one request in flight.
+pub fn control(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+) -> Result<ControlService, IpcError> {
+    node.service_builder(&service_name(&names.control)?)
+        .request_response::<ControlRequest, ControlResponse>()
+        .max_servers(1)
+        .max_clients(8)
+        .max_active_requests_per_client(2)
+        .max_response_buffer_size(2)
+        .open_or_create()
+        .map_err(|e| service_error(&names.control)(format!("{e:?}")))
 }
 
 /// An event service used to wake the other side after a send.

@@ -13,13 +13,14 @@ use lidarseg_runtime::engine::segmenter::StageTimes;
 use lidarseg_runtime::ipc::services::ServiceNames;
 use lidarseg_runtime::ipc::wire::stage;
 use lidarseg_runtime::sensor::SensorConfig;
-use lidarseg_runtime::serve::{ServeConfig, ServeStats, Server};
+use lidarseg_runtime::serve::{ServeStats, Server};
 use lidarseg_runtime::stats::Histogram;
 
 use super::bench_report::{BenchReport, StageRow, compare};
 use super::drive::{DriveOptions, drive};
 use super::scans::ScanSource;
-use super::serve::{apply_realtime, load_segmenter};
+use super::serve::{apply_realtime, load_segmenter, serve_config};
+use super::swap_bench::{run_swaps, swap_table};
 
 /// Arguments of `bench`.
 #[derive(Debug, clap::Args)]
@@ -60,6 +61,14 @@ pub struct BenchArgs {
     /// The dataset classes.
     #[arg(long, default_value = "configs/semantic-kitti.toml")]
     classes: PathBuf,
+    /// With `--ipc`: swap to this bundle (a path inside the bundle root) during the run, or
+    /// `rollback`; repeatable, spread evenly over the run. Prints each swap's latency
+    /// against steady state.
+    #[arg(long)]
+    swap: Vec<String>,
+    /// The bundle root `--swap` paths are in (overrides the config's).
+    #[arg(long)]
+    bundle_root: Option<PathBuf>,
 }
 
 fn parse_percent(s: &str) -> Result<f64, String> {
@@ -154,12 +163,15 @@ fn over_ipc(
     let prefix = format!("lidarseg-bench-{}", std::process::id());
     let (config, segmenter) = load_segmenter(&args.bundle, &args.config, Some(&prefix))?;
     let manifest = segmenter.manifest().clone();
-    let serve = ServeConfig {
-        names: ServiceNames::new(&config.prefix),
-        budget: manifest.sensor.scan_period(),
-        silence: config.silence(),
-        max_scans: Some(args.scans as u64),
-    };
+    let root = args.bundle_root.as_ref().unwrap_or(&config.bundle_root);
+    let serve = serve_config(
+        &config,
+        &args.config,
+        &segmenter,
+        &args.bundle,
+        root,
+        Some(args.scans as u64),
+    )?;
     let runtime = std::thread::Builder::new()
         .name("lidarseg-serve".to_string())
         .spawn(move || -> anyhow::Result<ServeStats> {
@@ -178,7 +190,18 @@ fn over_ipc(
         keep: None,
         progress: false,
     };
+    let swaps = (!args.swap.is_empty()).then(|| {
+        let (names, specs) = (ServiceNames::new(&prefix), args.swap.clone());
+        let duration = Duration::from_secs_f64(args.scans as f64 / rate);
+        std::thread::spawn(move || run_swaps(&names, &specs, duration))
+    });
     let report = drive(source, classes, &options)?;
+    if let Some(swaps) = swaps {
+        let ops = swaps
+            .join()
+            .map_err(|_| anyhow::anyhow!("the swapping thread panicked"))??;
+        print!("{}", swap_table(&report.log, &ops));
+    }
     let served = runtime
         .join()
         .map_err(|_| anyhow::anyhow!("the serving thread panicked"))??;
@@ -220,6 +243,10 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         Some(root) => ScanSource::dataset(root, args.sequence, None, &classes)?,
         None => ScanSource::street(&sensor, &classes),
     };
+    anyhow::ensure!(
+        args.swap.is_empty() || args.ipc,
+        "--swap needs --ipc: swaps go through the runtime's control service"
+    );
     let report = if args.ipc {
         over_ipc(args, &mut source, &sensor, &classes, rate)?
     } else {

@@ -68,6 +68,21 @@ pub struct DriveReport {
     pub served: ClassesMessage,
     /// The scan asked for by [`DriveOptions::keep`], if it was labelled.
     pub kept: Option<KeptScan>,
+    /// Every labels message received, in order.
+    pub log: Vec<LabelledScan>,
+}
+
+/// One labels message as the vehicle received it.
+#[derive(Debug, Clone, Copy)]
+pub struct LabelledScan {
+    /// The scan's timestamp (its send time), ns since the Unix epoch.
+    pub timestamp_ns: u64,
+    /// When its labels arrived, same clock.
+    pub received_ns: u64,
+    /// The version of the bundle that labelled it.
+    pub bundle_version: u32,
+    /// Scans dropped just before it.
+    pub dropped_before: u32,
 }
 
 impl DriveReport {
@@ -109,6 +124,12 @@ impl Tally {
         // Older scans still waiting were dropped: the runtime only takes the newest.
         self.pending.retain(|&sequence, _| sequence > h.sequence);
         let r = &mut self.report;
+        r.log.push(LabelledScan {
+            timestamp_ns: h.timestamp_ns,
+            received_ns: received,
+            bundle_version: h.bundle_version,
+            dropped_before: h.dropped_before,
+        });
         r.labelled += 1;
         r.dropped += u64::from(h.dropped_before);
         r.end_to_end.record(Duration::from_nanos(
@@ -219,6 +240,7 @@ pub fn drive(
             matrix: ConfusionMatrix::new(classes.num_train(), classes.ignore_id()),
             served,
             kept: None,
+            log: Vec::with_capacity(options.scans),
         },
         pending: HashMap::new(),
         sent_log: Vec::with_capacity(options.scans),

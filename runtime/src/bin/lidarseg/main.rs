@@ -5,6 +5,7 @@
 
 mod bench;
 mod bench_report;
+mod control;
 mod demo;
 mod drive;
 mod inspect;
@@ -13,6 +14,7 @@ mod replay;
 mod report;
 mod scans;
 mod serve;
+mod swap_bench;
 
 use clap::{Parser, Subcommand};
 
@@ -43,6 +45,13 @@ enum Command {
     /// The whole system in one command: generates a small labelled sequence, serves the
     /// default bundle to a real-time replay of it, prints latency and mIoU, draws a PNG.
     Demo(demo::DemoArgs),
+    /// Asks a running runtime for its bundle, class table, counters and latency.
+    Status(control::TargetArgs),
+    /// Asks a running runtime to swap in a bundle from its bundle root (a head-only bundle
+    /// replaces just the head); prints the answer.
+    Load(control::LoadArgs),
+    /// Asks a running runtime to go back to the bundle it served before the last swap.
+    Rollback(control::TargetArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -57,5 +66,8 @@ fn main() -> anyhow::Result<()> {
         Command::Replay(args) => replay::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Status(args) => control::status(args),
+        Command::Load(args) => control::load(args),
+        Command::Rollback(args) => control::rollback(args),
     }
 }
