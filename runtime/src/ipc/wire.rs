@@ -13,6 +13,8 @@
 //! | `P/labels`         | publish-subscribe| `[u8]` slice     | [`LabelsHeader`] | `u8`, `lidarseg::LabelsHeader` |
 //! | `P/labels/event`   | event            | —                | —                | — |
 //! | `P/classes`        | publish-subscribe| [`ClassesMessage`] | none           | `lidarseg::ClassesMessage` |
+//! | `P/control`        | request-response | [`ControlRequest`](super::control::ControlRequest) | [`ControlResponse`](super::control::ControlResponse) | `lidarseg::ControlRequest`, `lidarseg::ControlResponse` |
+//! | `P/control/event`  | event            | —                | —                | — |
 //!
 //! A client that sends scans: open `P/scans` with `subscriber_max_buffer_size(1)`,
 //! `enable_safe_overflow(true)` and `max_publishers(1)`, loan a slice of `point_count`
