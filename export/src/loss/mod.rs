@@ -9,6 +9,7 @@
 //! [`Target::valid_weights`] for per-pixel averaging.
 
 pub mod cross_entropy;
+pub mod fewshot;
 pub mod lovasz;
 
 use burn::tensor::{Bool, Int, Tensor};

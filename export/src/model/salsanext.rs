@@ -32,6 +32,9 @@ pub enum ModelError {
     /// A head was asked to produce no classes.
     #[error("a head needs at least one class")]
     EmptyHead,
+    /// The model is not one a novel head can be added to.
+    #[error("not a base model with a background channel: {0}")]
+    NotABaseModel(&'static str),
 }
 
 /// Full-resolution tail, present when the stem is strided: nearest upsampling by the stem
