@@ -8,7 +8,8 @@ use lidarseg_runtime::config::ConfigError;
 use lidarseg_runtime::sensor::SensorConfig;
 
 use crate::eval::metrics::Scores;
-use crate::train::checkpoint::{CheckpointError, SavedRun};
+use crate::fewshot::finetune::FewShotRecord;
+use crate::train::checkpoint::{CheckpointError, SavedRun, read_toml};
 use crate::train::device::inference_device;
 
 use super::build::{BuildError, BundleMeta, build_bundle};
@@ -77,6 +78,12 @@ pub fn export_run(
     options: &ExportOptions,
 ) -> Result<Manifest, ExportError> {
     let saved = SavedRun::load(run, &inference_device())?;
+    let record = saved.dir.path("fewshot.toml");
+    let fewshot: Option<FewShotRecord> = if record.is_file() {
+        Some(read_toml(&record)?)
+    } else {
+        None
+    };
     let sensor = SensorConfig::load(&saved.config.data.sensor)?;
     let id = options.id.clone().unwrap_or_else(|| {
         run.file_name().map_or_else(
@@ -91,9 +98,13 @@ pub fn export_run(
         normalization: saved.stats.normalization,
         classes: saved.classes,
         training: TrainingInfo {
-            method: "base".to_string(),
-            shots: 0,
-            seed: saved.config.seed,
+            method: fewshot
+                .as_ref()
+                .map_or_else(|| "base".to_string(), |f| f.method.clone()),
+            shots: fewshot
+                .as_ref()
+                .map_or(0, |f| u32::try_from(f.shots).unwrap_or(u32::MAX)),
+            seed: fewshot.as_ref().map_or(saved.config.seed, |f| f.seed),
             run: format!("{} (epoch {})", run.display(), saved.state.epochs_done),
             metrics: run_metrics(&saved.dir.path("eval.json"))?,
         },

@@ -3,6 +3,7 @@
 mod deploy;
 mod eval;
 mod export;
+mod finetune;
 mod render;
 mod stats;
 mod synth;
@@ -30,6 +31,8 @@ enum Command {
     TrainBase(train::TrainBaseArgs),
     /// Evaluates a run's latest checkpoint point-wise on a split (per-class IoU, mIoU).
     Eval(eval::EvalArgs),
+    /// Adapts a base run to the novel classes from a few scans per class with one method.
+    Finetune(finetune::FineTuneArgs),
     /// Writes a run's latest checkpoint as an ONNX model bundle (or a head-only bundle).
     Export(export::ExportArgs),
     /// Copies a bundle atomically into a running runtime's bundle root and asks it to load
@@ -45,6 +48,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(a) => render::run(&a),
         Command::TrainBase(a) => train::run(&a),
         Command::Eval(a) => eval::run(&a),
+        Command::Finetune(a) => finetune::run(&a),
         Command::Export(a) => export::run(&a),
         Command::Deploy(a) => deploy::run(&a),
     }

@@ -36,7 +36,7 @@ pub struct Progress {
 }
 
 impl Progress {
-    /// Progress of a run of `epochs` epochs.
+    /// Progress of a run of `epochs` epochs (0: passes of unknown number).
     pub fn new(epochs: usize) -> Self {
         Self {
             bar: ProgressBar::hidden(),
@@ -56,10 +56,13 @@ impl Progress {
 impl TrainObserver for Progress {
     fn epoch_started(&mut self, epoch: usize, steps: usize) {
         self.bar = ProgressBar::new(steps as u64);
+        let of = if self.epochs > 0 {
+            format!("epoch {}/{}", epoch + 1, self.epochs)
+        } else {
+            format!("pass {}", epoch + 1)
+        };
         self.restyle(&format!(
-            "epoch {}/{} {{bar:30}} {{pos}}/{{len}} steps {{per_sec}} eta {{eta}} {{msg}}",
-            epoch + 1,
-            self.epochs
+            "{of} {{bar:30}} {{pos}}/{{len}} steps {{per_sec}} eta {{eta}} {{msg}}"
         ));
         self.loss = 0.0;
         self.steps = 0;

@@ -33,13 +33,15 @@ pub fn with_mib_novel_head(
     let shift = ((novel + 1) as f64).ln();
     let background_bias = bias.clone().narrow(0, 0, 1).sub_scalar(shift);
     let background_weight = head.conv.weight.val().narrow(0, 0, 1);
-    head.conv.bias = Some(Param::from_tensor(Tensor::cat(
-        vec![background_bias.clone(), bias.narrow(0, 1, old - 1)],
-        0,
-    )));
+    // New parameters are leaves: cut them from the computation that made them.
+    head.conv.bias = Some(Param::from_tensor(
+        Tensor::cat(vec![background_bias.clone(), bias.narrow(0, 1, old - 1)], 0).detach(),
+    ));
     let mut novel_head = Head::new(head.features(), novel, &device)?;
-    novel_head.conv.weight = Param::from_tensor(background_weight.repeat_dim(0, novel));
-    novel_head.conv.bias = Some(Param::from_tensor(background_bias.repeat_dim(0, novel)));
+    novel_head.conv.weight = Param::from_tensor(background_weight.repeat_dim(0, novel).detach());
+    novel_head.conv.bias = Some(Param::from_tensor(
+        background_bias.repeat_dim(0, novel).detach(),
+    ));
     base.push_head(novel_head)?;
     Ok(base)
 }

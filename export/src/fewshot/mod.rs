@@ -6,7 +6,14 @@
 //! - [`init`]: the fine-tuned model — the base model plus a novel head initialised the MiB way,
 //!   so that at step 0 it predicts exactly what the base model predicts.
 //!
-//! The losses are in [`crate::loss::fewshot`].
+//! - [`method`]: the methods compared (ours, LwF, GFSS, GFSS-dyn, ours-head) and the loss
+//!   ablation, each a combination of losses and of what trains;
+//! - [`finetune`]: one adaptation run, into a run directory that `export` and `eval` read.
+//!
+//! The losses are in [`crate::loss::fewshot`]; the schedule in [`config`].
 
+pub mod config;
+pub mod finetune;
 pub mod init;
+pub mod method;
 pub mod shots;

@@ -1,8 +1,8 @@
 //! Shot sampling: for each novel class, `n` scans drawn from the training scans that contain
 //! it, with a fixed seed, so that every method of a comparison sees the same scans.
 //!
-//! A scan "contains" a class when at least [`MIN_POINTS`] of its points carry it (a handful of
-//! stray points is no example to learn from). Each class draws from its own stream seeded by
+//! A scan "contains" a class when at least `min_points` of its points carry it (a handful of
+//! stray points is no example to learn from; the few-shot config sets it). Each class draws from its own stream seeded by
 //! (seed, class), so the scans chosen for one class do not depend on the others; a scan
 //! chosen for two classes is one scan of the union.
 
@@ -18,9 +18,6 @@ use lidarseg_runtime::classes::{DatasetClasses, TrainId};
 use lidarseg_runtime::dataset::Frame;
 use lidarseg_runtime::scanfile::{ScanFileError, ScanReader};
 
-/// Points of a class a scan must hold to count as containing it.
-pub const MIN_POINTS: usize = 20;
-
 /// Why shots could not be drawn.
 #[derive(Debug, thiserror::Error)]
 pub enum ShotError {
@@ -32,7 +29,7 @@ pub enum ShotError {
     Unlabelled(PathBuf),
     /// Fewer scans contain a class than shots were asked for.
     #[error(
-        "novel class {name} (train id {train_id}) is in {available} training scans (with >= {MIN_POINTS} points), fewer than the {shots} shots asked for"
+        "novel class {name} (train id {train_id}) is in {available} training scans (with >= {min_points} points), fewer than the {shots} shots asked for"
     )]
     TooFewScans {
         /// The class's train id.
@@ -43,6 +40,8 @@ pub enum ShotError {
         available: usize,
         /// Shots asked for.
         shots: usize,
+        /// Points a scan needs to count.
+        min_points: usize,
     },
 }
 
@@ -95,11 +94,12 @@ impl ShotSelection {
     }
 }
 
-/// For each novel class of `classes`, the frames of `frames` holding at least [`MIN_POINTS`]
+/// For each novel class of `classes`, the frames of `frames` holding at least `min_points`
 /// of its points.
 pub fn scans_containing(
     frames: &[&Frame],
     classes: &DatasetClasses,
+    min_points: usize,
 ) -> Result<BTreeMap<TrainId, Vec<FrameId>>, ShotError> {
     let novel = classes.novel_ids();
     let map = classes.label_map();
@@ -125,7 +125,7 @@ pub fn scans_containing(
                 let present = novel
                     .iter()
                     .zip(&counts)
-                    .filter(|&(_, &c)| c >= MIN_POINTS)
+                    .filter(|&(_, &c)| c >= min_points.max(1))
                     .map(|(&t, _)| t)
                     .collect();
                 Ok((
@@ -150,12 +150,14 @@ pub fn scans_containing(
     Ok(out)
 }
 
-/// Draws `shots` scans per class from `containing` with `seed` (see the module docs).
+/// Draws `shots` scans per class from `containing` (found with `min_points`) with `seed`
+/// (see the module docs).
 pub fn draw_shots(
     containing: &BTreeMap<TrainId, Vec<FrameId>>,
     classes: &DatasetClasses,
     shots: usize,
     seed: u64,
+    min_points: usize,
 ) -> Result<ShotSelection, ShotError> {
     let mut out = Vec::with_capacity(containing.len());
     for (&train_id, candidates) in containing {
@@ -166,6 +168,7 @@ pub fn draw_shots(
                 name,
                 available: candidates.len(),
                 shots,
+                min_points,
             });
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (u64::from(train_id) << 56));
@@ -221,9 +224,9 @@ mod tests {
     fn the_same_seed_draws_the_same_scans_and_another_seed_others() {
         let classes = classes();
         let c = containing(60);
-        let a = draw_shots(&c, &classes, 10, 7).unwrap();
-        assert_eq!(a, draw_shots(&c, &classes, 10, 7).unwrap());
-        assert_ne!(a, draw_shots(&c, &classes, 10, 8).unwrap());
+        let a = draw_shots(&c, &classes, 10, 7, 20).unwrap();
+        assert_eq!(a, draw_shots(&c, &classes, 10, 7, 20).unwrap());
+        assert_ne!(a, draw_shots(&c, &classes, 10, 8, 20).unwrap());
         for (class, drawn) in a.classes.iter().zip(c.values()) {
             assert_eq!(class.frames.len(), 10);
             assert!(class.frames.iter().all(|f| drawn.contains(f)));
@@ -238,7 +241,7 @@ mod tests {
 
     #[test]
     fn too_few_scans_for_a_class_is_refused_naming_it() {
-        let err = draw_shots(&containing(6), &classes(), 10, 1).unwrap_err();
+        let err = draw_shots(&containing(6), &classes(), 10, 1, 20).unwrap_err();
         let msg = err.to_string();
         assert!(
             msg.contains("novel class car") && msg.contains("10 shots"),

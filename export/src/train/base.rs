@@ -189,15 +189,18 @@ pub fn prepare(config: &TrainConfig, data: &Path) -> Result<Prepared, TrainError
 
 /// The SGD optimiser of `config`.
 pub fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
+    sgd(config.optim.momentum, config.optim.weight_decay)
+}
+
+/// SGD with `momentum` (no dampening, as PyTorch) and L2 `weight_decay`.
+pub fn sgd(momentum: f64, weight_decay: f64) -> ModuleOptimizer {
     SgdConfig::new()
         .with_momentum(Some(
             MomentumConfig::new()
-                .with_momentum(config.optim.momentum)
+                .with_momentum(momentum)
                 .with_dampening(0.0),
         ))
-        .with_weight_decay(Some(WeightDecayConfig::new(
-            config.optim.weight_decay as f32,
-        )))
+        .with_weight_decay(Some(WeightDecayConfig::new(weight_decay as f32)))
         .init()
 }
 
@@ -429,14 +432,16 @@ pub fn score(
     Ok(Scores::of(&matrix, &source.classes))
 }
 
-fn write_file(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+/// Writes `bytes` to `path` atomically.
+pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
     lidarseg_runtime::scanfile::write_atomic(path, bytes).map_err(|e| CheckpointError::File {
         path: path.to_path_buf(),
         reason: e.to_string(),
     })
 }
 
-fn append_metrics(path: &Path, record: &EpochRecord) -> Result<(), CheckpointError> {
+/// Appends `record` as one JSON line to the metrics log at `path`.
+pub(crate) fn append_metrics(path: &Path, record: &EpochRecord) -> Result<(), CheckpointError> {
     use std::io::Write;
     let line = serde_json::to_string(record).map_err(|e| CheckpointError::File {
         path: path.to_path_buf(),

@@ -10,7 +10,7 @@ use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device};
 use serde::{Deserialize, Serialize};
 
-use lidarseg_runtime::class_table::ClassTable;
+use lidarseg_runtime::class_table::{ChannelRole, ClassTable};
 use lidarseg_runtime::scanfile::write_atomic;
 
 use super::base::DataStats;
@@ -190,6 +190,17 @@ pub fn load_model(
         .map_err(|e| record_error(format!("{e:?}")))
 }
 
+/// The heads of a model with output channels `classes`: one head for background + base, and
+/// a second one for the novel classes where the table has them (a few-shot run's model).
+pub fn head_sizes(classes: &ClassTable) -> Vec<usize> {
+    let novel = classes.channels_with(ChannelRole::Novel).len();
+    if novel == 0 {
+        vec![classes.len()]
+    } else {
+        vec![classes.len() - novel, novel]
+    }
+}
+
 /// A finished (or interrupted) run as its directory holds it: the config, model shape,
 /// class table and data statistics it was trained with, and its latest checkpoint loaded.
 pub struct SavedRun {
@@ -221,7 +232,7 @@ impl SavedRun {
         let model = load_model(
             &dir.path(&state.model),
             &model_config,
-            &[classes.len()],
+            &head_sizes(&classes),
             device,
         )?;
         Ok(Self {

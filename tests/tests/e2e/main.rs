@@ -2,6 +2,7 @@
 //! tract, so one binary instead of four saves minutes of linking and gigabytes of disk.
 
 mod bundle;
+mod finetune;
 mod live_swap;
 mod segmenter;
 mod synth_dataset;

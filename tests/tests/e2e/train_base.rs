@@ -18,7 +18,7 @@ fn repo() -> PathBuf {
 }
 
 #[derive(Default)]
-struct Recorder {
+pub(super) struct Recorder {
     losses: Vec<f32>,
     epochs: Vec<EpochRecord>,
 }
@@ -34,8 +34,9 @@ impl TrainObserver for Recorder {
     fn eval_progress(&mut self, _done: usize, _frames: usize) {}
 }
 
-/// A 16 x 256 VLP-16 and a two-sequence dataset (train 00, valid 08) of 4 frames each.
-fn tiny_dataset(dir: &Path) -> (PathBuf, PathBuf) {
+/// A 16 x 256 VLP-16 and a two-sequence dataset (train 00, valid 08) of `frames` frames each,
+/// simulated with `seed`.
+pub(super) fn tiny_dataset(dir: &Path, frames: u32, seed: u64) -> (PathBuf, PathBuf) {
     let text = std::fs::read_to_string(repo().join("configs/sensors/vlp16.toml"))
         .unwrap()
         .replace("width = 2048", "width = 256");
@@ -45,8 +46,8 @@ fn tiny_dataset(dir: &Path) -> (PathBuf, PathBuf) {
     let cfg = SynthConfig {
         out: data.clone(),
         sequences: vec![0, 8],
-        frames: 4,
-        seed: 5,
+        frames,
+        seed,
         stride: 5,
         sensor: SensorConfig::load(&sensor_path).unwrap(),
         force: false,
@@ -55,7 +56,7 @@ fn tiny_dataset(dir: &Path) -> (PathBuf, PathBuf) {
     (sensor_path, data)
 }
 
-fn config(dir: &Path, sensor: &Path, epochs: usize) -> TrainConfig {
+pub(super) fn config(dir: &Path, sensor: &Path, epochs: usize) -> TrainConfig {
     let text = format!(
         r#"
 seed = 3
@@ -107,7 +108,7 @@ knn = true
 #[test]
 fn tiny_base_training_learns_checkpoints_resumes_and_evaluates() {
     let dir = tempfile::tempdir().unwrap();
-    let (sensor, data) = tiny_dataset(dir.path());
+    let (sensor, data) = tiny_dataset(dir.path(), 4, 5);
     let run = dir.path().join("run");
 
     let mut first = Recorder::default();
@@ -165,7 +166,7 @@ fn tiny_base_training_learns_checkpoints_resumes_and_evaluates() {
 #[test]
 fn reloaded_checkpoint_reproduces_the_trained_model() {
     let dir = tempfile::tempdir().unwrap();
-    let (sensor, data) = tiny_dataset(dir.path());
+    let (sensor, data) = tiny_dataset(dir.path(), 4, 5);
     let run = dir.path().join("run");
     let summary = train_base(
         &config(dir.path(), &sensor, 2),

@@ -1,0 +1,132 @@
+//! The few-shot training configuration (`configs/train/fewshot.toml`): schedule, crops,
+//! augmentation, loader and evaluation of an adaptation run. The data, sensor and model come
+//! from the base run being adapted.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use lidarseg_runtime::config::{ConfigError, InvalidValue, read_toml};
+
+use crate::dataset::augment::AugmentConfig;
+use crate::train::config::LoaderSettings;
+
+/// A whole few-shot configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FewShotConfig {
+    /// Points of a novel class a training scan must hold to be drawn as one of its shots.
+    pub min_points: usize,
+    /// Width of the random horizontal training crop (columns).
+    pub crop_width: usize,
+    /// Optimiser and schedule.
+    pub optim: FewShotOptim,
+    /// Augmentations of the shot scans.
+    pub augment: AugmentConfig,
+    /// Background loading.
+    pub loader: LoaderSettings,
+    /// The final validation.
+    pub eval: FewShotEval,
+}
+
+/// The validation at the end of an adaptation run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FewShotEval {
+    /// Use every this many validation frames.
+    pub frame_stride: usize,
+    /// Refine with kNN as the runtime does.
+    pub knn: bool,
+}
+
+/// SGD and its schedule for adaptation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FewShotOptim {
+    /// Learning rate at step 0, decayed as `lr * (1 - t / steps)^0.9` (MiB's poly schedule).
+    pub lr: f64,
+    /// SGD momentum.
+    pub momentum: f64,
+    /// L2 weight decay.
+    pub weight_decay: f64,
+    /// Samples per step.
+    pub batch_size: usize,
+    /// Optimiser steps of the run, over as many passes of the shot scans as they take.
+    pub steps: usize,
+    /// Weight of the distillation term.
+    pub kd_weight: f64,
+}
+
+impl FewShotConfig {
+    /// Reads and validates the config at `path`.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let config: Self = read_toml(path)?;
+        config.validate().map_err(|e| e.in_file(path))?;
+        Ok(config)
+    }
+
+    /// Checks every value the types alone cannot.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        self.augment.validate()?;
+        let o = &self.optim;
+        if !(o.lr.is_finite() && o.lr > 0.0) {
+            return Err(InvalidValue::new(
+                "optim.lr",
+                format!("{} must be a positive number", o.lr),
+            ));
+        }
+        if !(o.kd_weight.is_finite() && o.kd_weight >= 0.0) {
+            return Err(InvalidValue::new(
+                "optim.kd_weight",
+                format!("{} must be a number >= 0", o.kd_weight),
+            ));
+        }
+        for (key, v) in [
+            ("optim.momentum", o.momentum),
+            ("optim.weight_decay", o.weight_decay),
+        ] {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return Err(InvalidValue::new(key, format!("{v} must lie in [0, 1)")));
+            }
+        }
+        for (key, v) in [
+            ("optim.batch_size", o.batch_size),
+            ("optim.steps", o.steps),
+            ("crop_width", self.crop_width),
+            ("min_points", self.min_points),
+            ("loader.workers", self.loader.workers),
+            ("loader.prefetch", self.loader.prefetch),
+            ("eval.frame_stride", self.eval.frame_stride),
+        ] {
+            if v == 0 {
+                return Err(InvalidValue::new(key, "must be at least 1"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The learning rate of step `step` (0-based).
+    pub fn learning_rate(&self, step: usize) -> f64 {
+        let left = 1.0 - step as f64 / self.optim.steps as f64;
+        self.optim.lr * left.max(0.0).powf(0.9)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_repository_config_loads_and_bad_values_name_their_key() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/train/fewshot.toml");
+        let config = FewShotConfig::load(&path).unwrap();
+        assert!(config.learning_rate(0) > config.learning_rate(config.optim.steps / 2));
+        assert_eq!(config.learning_rate(config.optim.steps), 0.0);
+        let mut bad = config.clone();
+        bad.optim.steps = 0;
+        assert_eq!(bad.validate().unwrap_err().key, "optim.steps");
+        let mut bad = config;
+        bad.optim.kd_weight = -1.0;
+        assert_eq!(bad.validate().unwrap_err().key, "optim.kd_weight");
+    }
+}

@@ -1,0 +1,156 @@
+//! The few-shot methods compared in the paper (Table I) and its loss ablation (Table III),
+//! each a named combination of a cross-entropy, an optional distillation, Lovasz, and which
+//! parts train.
+
+use std::fmt;
+
+use burn::tensor::Tensor;
+
+use crate::loss::fewshot::{
+    novel_lovasz, plain_cross_entropy, plain_distillation, unbiased_cross_entropy,
+    unbiased_distillation,
+};
+use crate::loss::{LossError, Target};
+
+/// Which cross-entropy a method trains with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CrossEntropy {
+    /// Softmax over all channels; base-class points labelled background must be channel 0.
+    Plain,
+    /// MiB's Eq. 9: background merges background and the base classes.
+    Unbiased,
+}
+
+/// Which distillation from the frozen base model a method adds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Distillation {
+    /// LwF: the student's old channels against the teacher.
+    Plain,
+    /// MiB's Eq. 11: the student's background merges background and the novel classes.
+    Unbiased,
+}
+
+/// A few-shot method: its losses and what trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Method {
+    /// The name `--method` takes.
+    pub name: &'static str,
+    /// The cross-entropy.
+    pub ce: CrossEntropy,
+    /// The distillation, if any.
+    pub kd: Option<Distillation>,
+    /// Whether Lovasz-softmax over background + novel is added.
+    pub lovasz: bool,
+    /// Whether the backbone stays the base model's (only the heads train): the result can be
+    /// served as a head-only bundle on the base backbone.
+    pub freeze_backbone: bool,
+}
+
+const fn method(
+    name: &'static str,
+    ce: CrossEntropy,
+    kd: Option<Distillation>,
+    lovasz: bool,
+    freeze_backbone: bool,
+) -> Method {
+    Method {
+        name,
+        ce,
+        kd,
+        lovasz,
+        freeze_backbone,
+    }
+}
+
+use CrossEntropy::{Plain as Ce, Unbiased as Uce};
+use Distillation::{Plain as Kd, Unbiased as Ukd};
+
+/// Every method, Table I's first, then Table III's loss combinations (without Lovasz, so only
+/// the cross-entropy and the distillation vary).
+pub const METHODS: [Method; 11] = [
+    method("ours", Uce, Some(Ukd), true, false),
+    method("ours-head", Uce, Some(Ukd), true, true),
+    method("lwf", Ce, Some(Kd), false, false),
+    method("gfss", Ce, None, false, true),
+    method("gfss-dyn", Ce, None, false, false),
+    method("ce", Ce, None, false, false),
+    method("ce+kd", Ce, Some(Kd), false, false),
+    method("ce+ukd", Ce, Some(Ukd), false, false),
+    method("uce+kd", Uce, Some(Kd), false, false),
+    method("uce", Uce, None, false, false),
+    method("uce+ukd", Uce, Some(Ukd), false, false),
+];
+
+/// A name `--method` does not know.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown method `{0}`; known: {known}", known = METHODS.map(|m| m.name).join(", "))]
+pub struct UnknownMethod(pub String);
+
+impl Method {
+    /// The method called `name`.
+    pub fn named(name: &str) -> Result<Self, UnknownMethod> {
+        METHODS
+            .iter()
+            .find(|m| m.name == name)
+            .copied()
+            .ok_or_else(|| UnknownMethod(name.to_string()))
+    }
+
+    /// Whether the method needs the frozen base model's outputs.
+    pub fn needs_teacher(&self) -> bool {
+        self.kd.is_some()
+    }
+
+    /// The method's loss on fine-tuned `logits` (first `old` channels background + base),
+    /// `target` in full channel indices, and the teacher's probabilities where it distils,
+    /// the distillation weighted by `kd_weight`.
+    pub fn loss(
+        &self,
+        logits: Tensor<4>,
+        target: &Target,
+        teacher: Option<Tensor<4>>,
+        old: usize,
+        kd_weight: f64,
+    ) -> Result<Tensor<1>, LossError> {
+        let mut loss = match self.ce {
+            CrossEntropy::Plain => plain_cross_entropy(logits.clone(), target)?,
+            CrossEntropy::Unbiased => unbiased_cross_entropy(logits.clone(), target, old)?,
+        };
+        if self.lovasz {
+            loss = loss + novel_lovasz(logits.clone(), target, old)?;
+        }
+        if let (Some(kd), Some(teacher)) = (self.kd, teacher) {
+            let distilled = match kd {
+                Distillation::Plain => plain_distillation(logits, teacher, target, old)?,
+                Distillation::Unbiased => unbiased_distillation(logits, teacher, target, old)?,
+            };
+            loss = loss + distilled.mul_scalar(kd_weight);
+        }
+        Ok(loss)
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_method_is_found_by_its_name_and_unknown_names_list_them() {
+        for m in METHODS {
+            assert_eq!(Method::named(m.name).unwrap(), m);
+        }
+        let err = Method::named("mib").unwrap_err().to_string();
+        assert!(
+            err.contains("ours-head") && err.contains("gfss-dyn"),
+            "{err}"
+        );
+        assert!(Method::named("gfss").unwrap().freeze_backbone);
+        assert!(!Method::named("gfss").unwrap().needs_teacher());
+    }
+}
