@@ -5,6 +5,7 @@ mod eval;
 mod export;
 mod finetune;
 mod render;
+mod reproduce;
 mod stats;
 mod synth;
 mod train;
@@ -33,6 +34,9 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Adapts a base run to the novel classes from a few scans per class with one method.
     Finetune(finetune::FineTuneArgs),
+    /// Runs every method at every shot count on the same shots (resumable) and writes the
+    /// paper's Tables I-III and a plot.
+    Reproduce(reproduce::ReproduceArgs),
     /// Writes a run's latest checkpoint as an ONNX model bundle (or a head-only bundle).
     Export(export::ExportArgs),
     /// Copies a bundle atomically into a running runtime's bundle root and asks it to load
@@ -49,6 +53,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::TrainBase(a) => train::run(&a),
         Command::Eval(a) => eval::run(&a),
         Command::Finetune(a) => finetune::run(&a),
+        Command::Reproduce(a) => reproduce::run(&a),
         Command::Export(a) => export::run(&a),
         Command::Deploy(a) => deploy::run(&a),
     }

@@ -8,7 +8,8 @@
 //!
 //! - [`method`]: the methods compared (ours, LwF, GFSS, GFSS-dyn, ours-head) and the loss
 //!   ablation, each a combination of losses and of what trains;
-//! - [`finetune`]: one adaptation run, into a run directory that `export` and `eval` read.
+//! - [`finetune`]: one adaptation run, into a run directory that `export` and `eval` read;
+//! - [`reproduce`]: the grid of methods and shot counts and the paper's tables and plot.
 //!
 //! The losses are in [`crate::loss::fewshot`]; the schedule in [`config`].
 
@@ -16,4 +17,5 @@ pub mod config;
 pub mod finetune;
 pub mod init;
 pub mod method;
+pub mod reproduce;
 pub mod shots;

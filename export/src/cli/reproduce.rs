@@ -1,0 +1,93 @@
+//! `lidarseg-export reproduce`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use lidarseg_export::fewshot::config::FewShotConfig;
+use lidarseg_export::fewshot::method::Method;
+use lidarseg_export::fewshot::reproduce::{Grid, reproduce, table_one};
+
+use super::train::Progress;
+
+/// Arguments of `reproduce`.
+#[derive(Debug, clap::Args)]
+pub struct ReproduceArgs {
+    /// The base run to adapt.
+    #[arg(long)]
+    base: PathBuf,
+    /// The dataset root (SemanticKITTI layout).
+    #[arg(long)]
+    data: PathBuf,
+    /// Shot counts, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "10,20,50,100")]
+    shots: Vec<usize>,
+    /// Methods, comma-separated (table order).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "gfss,gfss-dyn,lwf,ours,ours-head"
+    )]
+    methods: Vec<String>,
+    /// Seed of the shots, the same for every method.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The output directory: one run per cell under `cells/`, the tables and the plot.
+    #[arg(long)]
+    out: PathBuf,
+    /// The few-shot schedule of every cell.
+    #[arg(long, default_value = "configs/train/fewshot.toml")]
+    config: PathBuf,
+    /// Override the config's number of steps.
+    #[arg(long)]
+    steps: Option<usize>,
+}
+
+/// Runs `reproduce`.
+pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
+    let mut config = FewShotConfig::load(&args.config)?;
+    if let Some(steps) = args.steps {
+        anyhow::ensure!(steps > 0, "--steps must be at least 1");
+        config.optim.steps = steps;
+    }
+    let methods = args
+        .methods
+        .iter()
+        .map(|m| Method::named(m))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut shots = args.shots.clone();
+    anyhow::ensure!(
+        !shots.is_empty() && shots.iter().all(|&s| s > 0),
+        "--shots must list positive shot counts"
+    );
+    shots.sort_unstable();
+    shots.dedup();
+    let grid = Grid {
+        base: &args.base,
+        data: &args.data,
+        out: &args.out,
+        methods,
+        shots,
+        seed: args.seed,
+        config: &config,
+    };
+    let mut progress = Progress::new(0);
+    let cells = reproduce(&grid, &mut progress, &mut |c| {
+        log::info!(
+            "{} at {} shots: mIoU_b {:.1} mIoU_n {:.1} mIoU {:.1} ({:.0} s{})",
+            c.method,
+            c.shots,
+            c.scores.miou_base,
+            c.scores.miou_novel,
+            c.scores.miou,
+            c.seconds,
+            if c.seconds == 0.0 { ", read back" } else { "" }
+        );
+    })
+    .with_context(|| format!("reproducing into {}", args.out.display()))?;
+    println!("{}", table_one(&cells, &grid.shots).0);
+    println!(
+        "tables (table1/2/3 .md .csv), results.json and plot.svg written to {}",
+        args.out.display()
+    );
+    Ok(())
+}
