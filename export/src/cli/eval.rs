@@ -26,11 +26,14 @@ pub struct EvalArgs {
     /// Where to write the scores as JSON (default: RUN/eval-SPLIT.json).
     #[arg(long)]
     json: Option<PathBuf>,
+    /// The dataset classes (names in the table of weak classes).
+    #[arg(long, default_value = "configs/semantic-kitti.toml")]
+    classes: PathBuf,
 }
 
 /// Runs `eval`.
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
-    let scores = evaluate_run(
+    let evaluation = evaluate_run(
         &args.checkpoint,
         &args.data,
         args.split,
@@ -38,13 +41,16 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         &mut Progress::new(0),
     )
     .with_context(|| format!("evaluating {}", args.checkpoint.display()))?;
+    let scores = &evaluation.scores;
     println!("{}", scores.to_markdown());
+    let classes = lidarseg_runtime::classes::DatasetClasses::load(&args.classes)?;
+    print!("{}", evaluation.matrix.weak_classes_markdown(&classes, 0.3));
     println!("{} points, accuracy {:.1}%", scores.points, scores.accuracy);
     let json = args
         .json
         .clone()
         .unwrap_or_else(|| args.checkpoint.join(format!("eval-{}.json", args.split)));
-    let text = serde_json::to_string_pretty(&scores)?;
+    let text = serde_json::to_string_pretty(scores)?;
     lidarseg_runtime::scanfile::write_atomic(&json, text.as_bytes())?;
     println!("scores written to {}", json.display());
     Ok(())

@@ -28,7 +28,7 @@ use super::tensors::{input_tensor, target};
 use crate::dataset::loader::{EpochBatches, LoaderConfig, SampleSource};
 use crate::dataset::normalization::{NormalizationError, channel_statistics};
 use crate::dataset::sample::SampleError;
-use crate::eval::metrics::Scores;
+use crate::eval::metrics::{ConfusionMatrix, Scores};
 use crate::eval::{EvalError, Evaluator};
 use crate::loss::{LossError, base_loss, class_weights};
 use crate::model::{ModelConfig, SegmentationModel};
@@ -419,17 +419,31 @@ pub fn score(
     stride: usize,
     observer: &mut dyn TrainObserver,
 ) -> Result<Scores, TrainError> {
+    let matrix = confusion(model, source, evaluator, frames, stride, observer)?;
+    Ok(Scores::of(&matrix, &source.classes))
+}
+
+/// The point-wise confusion matrix of `model` on every `stride`-th frame of `frames`.
+pub fn confusion(
+    model: &SegmentationModel,
+    source: &SampleSource,
+    evaluator: &Evaluator<'_>,
+    frames: &[&Frame],
+    stride: usize,
+    observer: &mut dyn TrainObserver,
+) -> Result<ConfusionMatrix, TrainError> {
     let chosen: Vec<&Frame> = frames.iter().step_by(stride.max(1)).copied().collect();
     let mut classifier = BurnClassifier::new(model.clone(), inference_device());
     let mut builder = source.builder();
     let total = chosen.len();
     let mut done = 0;
     observer.eval_progress(0, total);
-    let matrix = evaluator.run(&mut classifier, &mut builder, &chosen, &mut || {
-        done += 1;
-        observer.eval_progress(done, total);
-    })?;
-    Ok(Scores::of(&matrix, &source.classes))
+    Ok(
+        evaluator.run(&mut classifier, &mut builder, &chosen, &mut || {
+            done += 1;
+            observer.eval_progress(done, total);
+        })?,
+    )
 }
 
 /// Writes `bytes` to `path` atomically.

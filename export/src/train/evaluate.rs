@@ -6,10 +6,19 @@ use std::path::Path;
 use lidarseg_runtime::classes::SplitName;
 use lidarseg_runtime::dataset::Frame;
 
-use super::base::{TrainError, TrainObserver, knn_refiner, prepare, present_frames, score};
+use super::base::{TrainError, TrainObserver, confusion, knn_refiner, prepare, present_frames};
 use super::checkpoint::SavedRun;
 use super::device::inference_device;
-use crate::eval::metrics::Scores;
+use crate::eval::metrics::{ConfusionMatrix, Scores};
+
+/// A run's scores on a split, with the confusion matrix they come from.
+#[derive(Debug, Clone)]
+pub struct RunEvaluation {
+    /// Per-class IoU and the means.
+    pub scores: Scores,
+    /// Point-wise confusion (where each class's points went).
+    pub matrix: ConfusionMatrix,
+}
 
 /// Scores the latest checkpoint of the run at `run` on `split` of the dataset at `data`.
 pub fn evaluate_run(
@@ -18,7 +27,7 @@ pub fn evaluate_run(
     split: SplitName,
     knn: bool,
     observer: &mut dyn TrainObserver,
-) -> Result<Scores, TrainError> {
+) -> Result<RunEvaluation, TrainError> {
     let saved = SavedRun::load(run, &inference_device())?;
     let prepared = prepare(&saved.config, data)?;
     let frames: Vec<&Frame> = present_frames(&prepared, split, data)?;
@@ -26,5 +35,9 @@ pub fn evaluate_run(
     let evaluator = prepared.evaluator(&saved.classes, refiner.as_ref());
     let policy = saved.config.data.novel_as.policy();
     let source = prepared.source(saved.stats.normalization, &saved.classes, policy);
-    score(&saved.model, &source, &evaluator, &frames, 1, observer)
+    let matrix = confusion(&saved.model, &source, &evaluator, &frames, 1, observer)?;
+    Ok(RunEvaluation {
+        scores: Scores::of(&matrix, &prepared.classes),
+        matrix,
+    })
 }

@@ -144,7 +144,8 @@ fn tiny_base_training_learns_checkpoints_resumes_and_evaluates() {
         true,
         &mut Recorder::default(),
     )
-    .unwrap();
+    .unwrap()
+    .scores;
     assert_eq!(reloaded.points, summary.scores.points);
     for file in [
         "config.toml",
@@ -183,7 +184,8 @@ fn reloaded_checkpoint_reproduces_the_trained_model() {
         true,
         &mut Recorder::default(),
     )
-    .unwrap();
+    .unwrap()
+    .scores;
     assert_eq!(reloaded, summary.scores);
 
     // The run exports as a bundle the runtime serves, carrying the run's scores.
