@@ -1,11 +1,12 @@
 //! The serving loop: scans in on `P/scans`, labels out on `P/labels`, the class table on
-//! `P/classes` (see [`crate::ipc::wire`]).
+//! `P/classes`, requests on `P/control` (see [`crate::ipc::wire`], [`crate::ipc::control`]).
 //!
-//! Hot-path contract: only [`Core::handle`] (receive -> publish) is time-critical. It
+//! Hot-path contract: only the handling of one scan (receive -> publish) is time-critical. It
 //! allocates nothing in our code, takes no lock, does no blocking I/O and logs nothing; it
 //! updates counters and histograms that were sized at start. Everything else — opening
-//! services, warming the networks, housekeeping on the interval tick, the end-of-run report —
-//! is set-up and tear-down around it.
+//! services, warming the networks, answering control requests, swapping in a model the
+//! [loader](crate::swap::loader) made ready, housekeeping on the interval tick, the end-of-run
+//! report — is set-up and tear-down around it, and happens between two scans.
 //!
 //! Bounded latency: the `scans` service keeps one sample per subscriber and overwrites it
 //! when a newer scan arrives unprocessed, so the runtime always works on the newest scan;

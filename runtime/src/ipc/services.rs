@@ -206,7 +206,7 @@ pub fn control(
 pub fn event(node: &Node<ipc::Service>, name: &str) -> Result<EventService, IpcError> {
     node.service_builder(&service_name(name)?)
         .event()
-        .max_notifiers(4)
+        .max_notifiers(8)
         .max_listeners(8)
         .open_or_create()
         .map_err(|e| service_error(name)(format!("{e:?}")))
