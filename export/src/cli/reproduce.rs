@@ -70,6 +70,15 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
         seed: args.seed,
         config: &config,
     };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let command: Vec<String> = std::env::args().collect();
+    let command_file = args.out.join("command.txt");
+    lidarseg_runtime::scanfile::write_atomic(
+        &command_file,
+        format!("{}\n", command.join(" ")).as_bytes(),
+    )
+    .with_context(|| format!("writing {}", command_file.display()))?;
     let mut progress = Progress::new(0);
     let cells = reproduce(&grid, &mut progress, &mut |c| {
         log::info!(
@@ -86,7 +95,7 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
     .with_context(|| format!("reproducing into {}", args.out.display()))?;
     println!("{}", table_one(&cells, &grid.shots).0);
     println!(
-        "tables (table1/2/3 .md .csv), results.json and plot.svg written to {}",
+        "tables (table1/2/3 .md .csv), results.json, plot.svg and command.txt written to {}",
         args.out.display()
     );
     Ok(())
