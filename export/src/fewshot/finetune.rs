@@ -9,7 +9,8 @@
 //!
 //! The frozen base model (the distillation teacher) runs once per augmented batch, in
 //! inference mode; a frozen backbone (`gfss`, `ours-head`) runs in inference mode too, so its
-//! weights and BatchNorm statistics stay the base model's exactly, and only the heads train.
+//! weights and BatchNorm statistics stay the base model's exactly, and only the heads train
+//! (`gfss`: only the novel head).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -169,6 +170,9 @@ pub fn finetune(
         source,
     };
     let mut model = with_mib_novel_head(base.model, table.len() - old).map_err(model_error)?;
+    if job.method.freeze_base_head {
+        model.heads[0] = model.heads[0].clone().no_grad();
+    }
     let frozen_backbone = job.method.freeze_backbone.then(|| teacher.backbone.clone());
     let mut optim = sgd(job.config.optim.momentum, job.config.optim.weight_decay);
     let source = prepared.source(

@@ -44,6 +44,18 @@ pub struct Method {
     /// Whether the backbone stays the base model's (only the heads train): the result can be
     /// served as a head-only bundle on the base backbone.
     pub freeze_backbone: bool,
+    /// Whether the base head stays the base model's too (only the novel head trains), as
+    /// GFSS keeps its base classifier: with plain CE on few-shot labels, where every base
+    /// point is "background", a trained base head unlearns every base class.
+    pub freeze_base_head: bool,
+}
+
+/// What trains: all, the heads, or the novel head only.
+#[derive(Clone, Copy)]
+enum Trains {
+    All,
+    Heads,
+    NovelHead,
 }
 
 const fn method(
@@ -51,14 +63,15 @@ const fn method(
     ce: CrossEntropy,
     kd: Option<Distillation>,
     lovasz: bool,
-    freeze_backbone: bool,
+    trains: Trains,
 ) -> Method {
     Method {
         name,
         ce,
         kd,
         lovasz,
-        freeze_backbone,
+        freeze_backbone: !matches!(trains, Trains::All),
+        freeze_base_head: matches!(trains, Trains::NovelHead),
     }
 }
 
@@ -68,17 +81,17 @@ use Distillation::{Plain as Kd, Unbiased as Ukd};
 /// Every method, Table I's first, then Table III's loss combinations (without Lovasz, so only
 /// the cross-entropy and the distillation vary).
 pub const METHODS: [Method; 11] = [
-    method("ours", Uce, Some(Ukd), true, false),
-    method("ours-head", Uce, Some(Ukd), true, true),
-    method("lwf", Ce, Some(Kd), false, false),
-    method("gfss", Ce, None, false, true),
-    method("gfss-dyn", Ce, None, false, false),
-    method("ce", Ce, None, false, false),
-    method("ce+kd", Ce, Some(Kd), false, false),
-    method("ce+ukd", Ce, Some(Ukd), false, false),
-    method("uce+kd", Uce, Some(Kd), false, false),
-    method("uce", Uce, None, false, false),
-    method("uce+ukd", Uce, Some(Ukd), false, false),
+    method("ours", Uce, Some(Ukd), true, Trains::All),
+    method("ours-head", Uce, Some(Ukd), true, Trains::Heads),
+    method("lwf", Ce, Some(Kd), false, Trains::All),
+    method("gfss", Ce, None, false, Trains::NovelHead),
+    method("gfss-dyn", Ce, None, false, Trains::All),
+    method("ce", Ce, None, false, Trains::All),
+    method("ce+kd", Ce, Some(Kd), false, Trains::All),
+    method("ce+ukd", Ce, Some(Ukd), false, Trains::All),
+    method("uce+kd", Uce, Some(Kd), false, Trains::All),
+    method("uce", Uce, None, false, Trains::All),
+    method("uce+ukd", Uce, Some(Ukd), false, Trains::All),
 ];
 
 /// A name `--method` does not know.
@@ -150,7 +163,10 @@ mod tests {
             err.contains("ours-head") && err.contains("gfss-dyn"),
             "{err}"
         );
-        assert!(Method::named("gfss").unwrap().freeze_backbone);
+        let gfss = Method::named("gfss").unwrap();
+        assert!(gfss.freeze_backbone && gfss.freeze_base_head);
+        let head = Method::named("ours-head").unwrap();
+        assert!(head.freeze_backbone && !head.freeze_base_head);
         assert!(!Method::named("gfss").unwrap().needs_teacher());
     }
 }

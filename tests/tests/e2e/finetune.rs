@@ -87,11 +87,17 @@ fn every_method_adapts_and_only_the_frozen_backbones_stay_the_base_models() {
         } else {
             assert!(moved > 0.0, "{method} left the backbone untouched");
         }
-        let logits = saved.model.forward(x.clone()).narrow(1, 0, 16);
-        assert!(
-            max_abs_diff(logits, base_logits.clone()) > 0.0,
-            "{method} left the base head untouched"
+        // Base classes (channels 1..16; the background bias moved by the MiB initialisation).
+        let base_classes = |l: Tensor<4>| l.narrow(1, 1, 15);
+        let moved = max_abs_diff(
+            base_classes(saved.model.forward(x.clone())),
+            base_classes(base_logits.clone()),
         );
+        if method.freeze_base_head {
+            assert_eq!(moved, 0.0, "{method} changed the frozen base head");
+        } else {
+            assert!(moved > 0.0, "{method} left the base head untouched");
+        }
         let shots: ShotSelection = read_toml(&out.join("shots.toml")).unwrap();
         assert_eq!(shots.classes.len(), 4);
         assert!(out.join("eval.json").is_file() && out.join("fewshot.toml").is_file());
