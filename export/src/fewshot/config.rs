@@ -19,6 +19,9 @@ pub struct FewShotConfig {
     pub min_points: usize,
     /// Width of the random horizontal training crop (columns).
     pub crop_width: usize,
+    /// Exponent of the cross-entropy class weights `(1 / (f + 0.001))^p`, with `f` the
+    /// frequencies of background and novel points in the shot scans (Eq. 9's `alpha_k`).
+    pub class_weight_power: f64,
     /// Optimiser and schedule.
     pub optim: FewShotOptim,
     /// Augmentations of the shot scans.
@@ -73,6 +76,13 @@ impl FewShotConfig {
             return Err(InvalidValue::new(
                 "optim.lr",
                 format!("{} must be a positive number", o.lr),
+            ));
+        }
+        if !(self.class_weight_power.is_finite() && (0.0..=1.0).contains(&self.class_weight_power))
+        {
+            return Err(InvalidValue::new(
+                "class_weight_power",
+                format!("{} must lie in [0, 1]", self.class_weight_power),
             ));
         }
         if !(o.kd_weight.is_finite() && o.kd_weight >= 0.0) {

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use lidarseg_runtime::class_table::{ChannelRole, ClassTable, TargetPolicy};
 use lidarseg_runtime::classes::SplitName;
 use lidarseg_runtime::dataset::Frame;
+use lidarseg_runtime::scanfile::ScanReader;
 
 use super::config::FewShotConfig;
 use super::init::with_mib_novel_head;
@@ -30,8 +31,8 @@ use super::method::Method;
 use super::shots::{ShotError, ShotSelection, draw_shots, scans_containing};
 use crate::dataset::loader::{EpochBatches, LoaderConfig};
 use crate::eval::metrics::Scores;
-use crate::loss::LossError;
 use crate::loss::fewshot::teacher_probabilities;
+use crate::loss::{LossError, class_weights};
 use crate::model::ModelError;
 use crate::train::base::{
     EpochRecord, TrainError, TrainObserver, append_metrics, knn_refiner, prepare, present_frames,
@@ -83,6 +84,9 @@ pub struct FewShotRecord {
     pub base_run: PathBuf,
     /// The schedule used.
     pub config: FewShotConfig,
+    /// Cross-entropy weight per output channel, from the shot scans (0 for base channels,
+    /// which no few-shot point targets).
+    pub class_weights: Vec<f32>,
 }
 
 /// One adaptation run to make.
@@ -113,6 +117,40 @@ pub struct FineTuneSummary {
     pub shots: ShotSelection,
     /// Seconds of training (without the final validation).
     pub train_seconds: f64,
+}
+
+/// Cross-entropy weights per channel of `table` from the few-shot targets of `frames`:
+/// background and novel channels by their frequency, base channels 0.
+fn shot_class_weights(
+    frames: &[Frame],
+    classes: &lidarseg_runtime::classes::DatasetClasses,
+    table: &ClassTable,
+    power: f64,
+) -> Result<Vec<f32>, FineTuneError> {
+    let map = classes.label_map();
+    let targets = table.target_map(classes, TargetPolicy::NovelForeground);
+    let mut counts = vec![0f64; table.len()];
+    let mut reader = ScanReader::new();
+    let mut labels = Vec::new();
+    for f in frames {
+        let path = f
+            .labels
+            .as_ref()
+            .ok_or_else(|| ShotError::Unlabelled(f.scan.clone()))?;
+        reader
+            .read_labels(path, &mut labels)
+            .map_err(ShotError::from)?;
+        for &l in &labels {
+            if let Some(slot) = map
+                .train_of(l)
+                .and_then(|t| counts.get_mut(usize::from(targets[usize::from(t)])))
+            {
+                *slot += 1.0;
+            }
+        }
+    }
+    let base = table.channels_with(ChannelRole::Base);
+    Ok(class_weights(&counts, &base, power)?)
 }
 
 /// Runs one adaptation (see the module docs), reporting to `observer`.
@@ -149,6 +187,12 @@ pub fn finetune(
 
     let table = ClassTable::with_novel(classes);
     let old = table.len() - table.channels_with(ChannelRole::Novel).len();
+    let class_weights = shot_class_weights(
+        &frames,
+        &prepared.classes,
+        &table,
+        job.config.class_weight_power,
+    )?;
     write_toml(&run.path("config.toml"), &base.config)?;
     write_toml(&run.path("model.toml"), &base.model_config)?;
     write_toml(&run.path("data_stats.toml"), &base.stats)?;
@@ -162,8 +206,11 @@ pub fn finetune(
             seed: job.seed,
             base_run: job.base.to_path_buf(),
             config: job.config.clone(),
+            class_weights: class_weights.clone(),
         },
     )?;
+    let weights =
+        burn::tensor::Tensor::<1>::from_floats(class_weights.as_slice(), &training_device());
 
     let model_error = |source| FineTuneError::Model {
         run: job.base.to_path_buf(),
@@ -213,9 +260,14 @@ pub fn finetune(
                 teacher_probabilities(teacher.forward(input_tensor(&batch, &infer_device)))
                     .to_device(&train_device)
             });
-            let loss =
-                job.method
-                    .loss(logits, &tgt, teacher_probs, old, job.config.optim.kd_weight)?;
+            let loss = job.method.loss(
+                logits,
+                &tgt,
+                Some(&weights),
+                teacher_probs,
+                old,
+                job.config.optim.kd_weight,
+            )?;
             let value: f32 = loss.clone().into_scalar();
             if !value.is_finite() {
                 return Err(TrainError::Diverged {

@@ -115,19 +115,20 @@ impl Method {
     }
 
     /// The method's loss on fine-tuned `logits` (first `old` channels background + base),
-    /// `target` in full channel indices, and the teacher's probabilities where it distils,
-    /// the distillation weighted by `kd_weight`.
+    /// `target` in full channel indices with per-channel cross-entropy `weights`, and the
+    /// teacher's probabilities where it distils, the distillation weighted by `kd_weight`.
     pub fn loss(
         &self,
         logits: Tensor<4>,
         target: &Target,
+        weights: Option<&Tensor<1>>,
         teacher: Option<Tensor<4>>,
         old: usize,
         kd_weight: f64,
     ) -> Result<Tensor<1>, LossError> {
         let mut loss = match self.ce {
-            CrossEntropy::Plain => plain_cross_entropy(logits.clone(), target)?,
-            CrossEntropy::Unbiased => unbiased_cross_entropy(logits.clone(), target, old)?,
+            CrossEntropy::Plain => plain_cross_entropy(logits.clone(), target, weights)?,
+            CrossEntropy::Unbiased => unbiased_cross_entropy(logits.clone(), target, old, weights)?,
         };
         if self.lovasz {
             loss = loss + novel_lovasz(logits.clone(), target, old)?;

@@ -68,28 +68,53 @@ pub fn reduced_target(target: &Target, old: usize) -> Result<Target, LossError> 
 
 /// Unbiased cross-entropy (Eq. 9) of fine-tuned logits `[B, K, H, W]` whose first `old`
 /// channels are background + base, against `target` in full channel indices (background or
-/// novel). Mean over valid pixels.
+/// novel), weighted per class by `weights` (`[K]`, Eq. 9's `alpha_k`; only the background and
+/// novel entries are used) as the base stage's cross-entropy is.
 pub fn unbiased_cross_entropy(
     logits: Tensor<4>,
     target: &Target,
     old: usize,
+    weights: Option<&Tensor<1>>,
 ) -> Result<Tensor<1>, LossError> {
+    let dims = logits.dims();
+    let novel = check_split(dims, old)?;
     let log_probs = unbiased_log_probs(logits, old)?.clamp_min(LOG_PROB_FLOOR);
-    masked_nll(log_probs, &reduced_target(target, old)?, None)
+    let reduced = match weights {
+        Some(w) if w.dims() == [dims[1]] => Some(Tensor::cat(
+            vec![w.clone().narrow(0, 0, 1), w.clone().narrow(0, old, novel)],
+            0,
+        )),
+        Some(w) => {
+            return Err(LossError::Shape {
+                what: "class weights",
+                expected: vec![dims[1]],
+                got: w.dims().to_vec(),
+            });
+        }
+        None => None,
+    };
+    masked_nll(log_probs, &reduced_target(target, old)?, reduced.as_ref())
 }
 
-/// Plain cross-entropy over all channels (GFSS, LwF): background points must be channel 0,
-/// so base-class points labelled background push their base channels down.
-pub fn plain_cross_entropy(logits: Tensor<4>, target: &Target) -> Result<Tensor<1>, LossError> {
+/// Plain cross-entropy over all channels (GFSS, LwF), weighted per class by `weights`
+/// (`[K]`): background points must be channel 0, so base-class points labelled background
+/// push their base channels down.
+pub fn plain_cross_entropy(
+    logits: Tensor<4>,
+    target: &Target,
+    weights: Option<&Tensor<1>>,
+) -> Result<Tensor<1>, LossError> {
     masked_nll(
         log_softmax(logits, 1).clamp_min(LOG_PROB_FLOOR),
         target,
-        None,
+        weights,
     )
 }
 
-/// The distillation reduction: `- mean over valid pixels of (mean over the teacher's channels
-/// of t_k * log s_k)`.
+/// The distillation reduction of Eq. 10: `- mean over valid pixels of (sum over the teacher's
+/// channels of t_k * log s_k)`. The paper sums over the classes; MiB's code averages over them,
+/// which weakens the term by the number of old channels (16 here) — with that, distillation
+/// barely holds the base classes against a cross-entropy that calls them background.
 fn distill(
     student_log: Tensor<4>,
     teacher: Tensor<4>,
@@ -102,7 +127,7 @@ fn distill(
             got: teacher.dims().to_vec(),
         });
     }
-    let [b, k, h, w] = teacher.dims();
+    let [b, _, h, w] = teacher.dims();
     if valid.dims() != [b, h, w] {
         return Err(LossError::Shape {
             what: "target",
@@ -110,10 +135,7 @@ fn distill(
             got: valid.dims().to_vec(),
         });
     }
-    let per_pixel: Tensor<3> = (teacher * student_log)
-        .sum_dim(1)
-        .squeeze_dim::<3>(1)
-        .div_scalar(k as f64);
+    let per_pixel: Tensor<3> = (teacher * student_log).sum_dim(1).squeeze_dim::<3>(1);
     let weights = valid.valid_weights();
     Ok((per_pixel * weights.clone()).sum().neg() / weights.sum().clamp_min(1e-12))
 }
@@ -214,8 +236,14 @@ mod tests {
             .int()
             .squeeze_dim::<3>(1);
         let target = Target::from_labels(labels, -1);
-        let unbiased = scalar(unbiased_cross_entropy(logits.clone(), &target, 1).unwrap());
-        let plain = scalar(plain_cross_entropy(logits, &target).unwrap());
+        let unbiased = scalar(unbiased_cross_entropy(logits.clone(), &target, 1, None).unwrap());
+        let plain = scalar(plain_cross_entropy(logits.clone(), &target, None).unwrap());
+        assert!((unbiased - plain).abs() < 1e-5, "{unbiased} vs {plain}");
+        // ... with class weights too.
+        let w = Tensor::<1>::from_floats([1.0, 4.0, 9.0, 0.5], &d);
+        let unbiased =
+            scalar(unbiased_cross_entropy(logits.clone(), &target, 1, Some(&w)).unwrap());
+        let plain = scalar(plain_cross_entropy(logits, &target, Some(&w)).unwrap());
         assert!((unbiased - plain).abs() < 1e-5, "{unbiased} vs {plain}");
     }
 
@@ -235,9 +263,10 @@ mod tests {
             assert!((got.exp() - want).abs() < 1e-6, "{} vs {want}", got.exp());
         }
         // Labelled background: -ln(6/11); labelled novel 0 (channel 3): -ln(4/11).
-        let bg = scalar(unbiased_cross_entropy(logits.clone(), &target_of(&[0], &d), 3).unwrap());
+        let bg =
+            scalar(unbiased_cross_entropy(logits.clone(), &target_of(&[0], &d), 3, None).unwrap());
         assert!((bg - (11.0f32 / 6.0).ln()).abs() < 1e-5, "{bg}");
-        let novel = scalar(unbiased_cross_entropy(logits, &target_of(&[3], &d), 3).unwrap());
+        let novel = scalar(unbiased_cross_entropy(logits, &target_of(&[3], &d), 3, None).unwrap());
         assert!((novel - (11.0f32 / 4.0).ln()).abs() < 1e-5, "{novel}");
     }
 
@@ -255,13 +284,9 @@ mod tests {
         // novel = 0.5 and base = 0.3, 0.2: the teacher's distribution.
         let matched = vec![0.2f32.ln(), 0.3f32.ln(), 0.2f32.ln(), 0.3f32.ln()];
         let best = loss(matched.clone());
-        // The minimum is the teacher's entropy over channels, divided by K = 3.
+        // The minimum is the teacher's entropy (Eq. 10 sums over the teacher's classes).
         let entropy: f32 = [0.5f32, 0.3, 0.2].iter().map(|t| -t * t.ln()).sum();
-        assert!(
-            (best - entropy / 3.0).abs() < 1e-5,
-            "{best} vs {}",
-            entropy / 3.0
-        );
+        assert!((best - entropy).abs() < 1e-5, "{best} vs {entropy}");
         // Moving mass between background and novel changes nothing.
         let shifted = vec![0.45f32.ln(), 0.3f32.ln(), 0.2f32.ln(), 0.05f32.ln()];
         assert!((loss(shifted) - best).abs() < 1e-5);
@@ -303,7 +328,7 @@ mod tests {
         .unwrap();
         let loss = unbiased_distillation(logits.clone(), teacher.clone(), &target, 4).unwrap()
             + plain_distillation(logits.clone(), teacher, &target, 4).unwrap()
-            + unbiased_cross_entropy(logits.clone(), &labels, 4).unwrap()
+            + unbiased_cross_entropy(logits.clone(), &labels, 4, None).unwrap()
             + novel_lovasz(logits.clone(), &labels, 4).unwrap();
         let grads = loss.backward();
         let g: Vec<f32> = logits
