@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 use lidarseg_runtime::config::{ConfigError, InvalidValue, read_toml};
 
 use crate::dataset::augment::AugmentConfig;
-use crate::train::config::LoaderSettings;
+use crate::train::config::{
+    LoaderSettings, check_counts, check_fraction, check_positive, check_power,
+};
 
 /// A whole few-shot configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -72,34 +74,17 @@ impl FewShotConfig {
     pub fn validate(&self) -> Result<(), InvalidValue> {
         self.augment.validate()?;
         let o = &self.optim;
-        if !(o.lr.is_finite() && o.lr > 0.0) {
-            return Err(InvalidValue::new(
-                "optim.lr",
-                format!("{} must be a positive number", o.lr),
-            ));
-        }
-        if !(self.class_weight_power.is_finite() && (0.0..=1.0).contains(&self.class_weight_power))
-        {
-            return Err(InvalidValue::new(
-                "class_weight_power",
-                format!("{} must lie in [0, 1]", self.class_weight_power),
-            ));
-        }
+        check_positive("optim.lr", o.lr)?;
+        check_power("class_weight_power", self.class_weight_power)?;
         if !(o.kd_weight.is_finite() && o.kd_weight >= 0.0) {
             return Err(InvalidValue::new(
                 "optim.kd_weight",
                 format!("{} must be a number >= 0", o.kd_weight),
             ));
         }
-        for (key, v) in [
-            ("optim.momentum", o.momentum),
-            ("optim.weight_decay", o.weight_decay),
-        ] {
-            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
-                return Err(InvalidValue::new(key, format!("{v} must lie in [0, 1)")));
-            }
-        }
-        for (key, v) in [
+        check_fraction("optim.momentum", o.momentum)?;
+        check_fraction("optim.weight_decay", o.weight_decay)?;
+        check_counts(&[
             ("optim.batch_size", o.batch_size),
             ("optim.steps", o.steps),
             ("crop_width", self.crop_width),
@@ -107,11 +92,7 @@ impl FewShotConfig {
             ("loader.workers", self.loader.workers),
             ("loader.prefetch", self.loader.prefetch),
             ("eval.frame_stride", self.eval.frame_stride),
-        ] {
-            if v == 0 {
-                return Err(InvalidValue::new(key, "must be at least 1"));
-            }
-        }
+        ])?;
         Ok(())
     }
 

@@ -162,6 +162,44 @@ pub struct EvalSettings {
     pub knn: bool,
 }
 
+/// `v` at `key` must be a finite number above 0.
+pub(crate) fn check_positive(key: &str, v: f64) -> Result<(), InvalidValue> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(InvalidValue::new(
+            key,
+            format!("{v} must be a positive number"),
+        ))
+    }
+}
+
+/// `v` at `key` must lie in [0, 1) (momentum, weight decay).
+pub(crate) fn check_fraction(key: &str, v: f64) -> Result<(), InvalidValue> {
+    if v.is_finite() && (0.0..1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(InvalidValue::new(key, format!("{v} must lie in [0, 1)")))
+    }
+}
+
+/// `v` at `key` must lie in [0, 1] (a class-weight exponent).
+pub(crate) fn check_power(key: &str, v: f64) -> Result<(), InvalidValue> {
+    if v.is_finite() && (0.0..=1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(InvalidValue::new(key, format!("{v} must lie in [0, 1]")))
+    }
+}
+
+/// Every count of `counts` (key, value) must be at least 1.
+pub(crate) fn check_counts(counts: &[(&str, usize)]) -> Result<(), InvalidValue> {
+    match counts.iter().find(|&&(_, v)| v == 0) {
+        Some(&(key, _)) => Err(InvalidValue::new(key, "must be at least 1")),
+        None => Ok(()),
+    }
+}
+
 impl TrainConfig {
     /// Reads and validates the config at `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -175,35 +213,12 @@ impl TrainConfig {
         self.model.resolve()?;
         self.augment.validate()?;
         let o = &self.optim;
-        let positive = |key: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(InvalidValue::new(
-                    key,
-                    format!("{v} must be a positive number"),
-                ))
-            }
-        };
-        positive("optim.lr", o.lr)?;
-        positive("optim.lr_decay", o.lr_decay)?;
-        if !(self.loss.class_weight_power.is_finite()
-            && (0.0..=1.0).contains(&self.loss.class_weight_power))
-        {
-            return Err(InvalidValue::new(
-                "loss.class_weight_power",
-                format!("{} must lie in [0, 1]", self.loss.class_weight_power),
-            ));
-        }
-        for (key, v) in [
-            ("optim.momentum", o.momentum),
-            ("optim.weight_decay", o.weight_decay),
-        ] {
-            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
-                return Err(InvalidValue::new(key, format!("{v} must lie in [0, 1)")));
-            }
-        }
-        for (key, v) in [
+        check_positive("optim.lr", o.lr)?;
+        check_positive("optim.lr_decay", o.lr_decay)?;
+        check_power("loss.class_weight_power", self.loss.class_weight_power)?;
+        check_fraction("optim.momentum", o.momentum)?;
+        check_fraction("optim.weight_decay", o.weight_decay)?;
+        check_counts(&[
             ("optim.batch_size", o.batch_size),
             ("optim.epochs", o.epochs),
             ("data.crop_width", self.data.crop_width),
@@ -211,11 +226,7 @@ impl TrainConfig {
             ("loader.workers", self.loader.workers),
             ("loader.prefetch", self.loader.prefetch),
             ("eval.frame_stride", self.eval.frame_stride),
-        ] {
-            if v == 0 {
-                return Err(InvalidValue::new(key, "must be at least 1"));
-            }
-        }
+        ])?;
         Ok(())
     }
 
