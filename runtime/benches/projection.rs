@@ -1,14 +1,20 @@
-//! Times range projection, unprojection and kNN refinement of a 120k-point HDL-64 scan.
+//! Times the engine's own per-scan stages on a 120k-point HDL-64 scan: range projection,
+//! unprojection and kNN refinement, each on one thread and split with the helper thread as
+//! the serving path runs them.
 //!
-//! `cargo bench -p lidarseg-runtime --bench projection` prints median, p90 and max per stage.
-//! The scan is the library's street canyon traced with the sensor's own beams, so the bench
-//! needs no dataset.
+//! `cargo bench --workspace --bench projection [-- /abs/path/SCAN.bin]` prints median, p90
+//! and max per stage (cargo runs benches in `runtime/`, hence the absolute path). Without a
+//! scan file the scan is the library's street canyon traced with the sensor's own beams, so
+//! the bench needs no dataset.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use lidarseg_runtime::knn::{KnnConfig, KnnRefiner};
+use lidarseg_runtime::fork::{Fork, Helper, Serial};
+use lidarseg_runtime::knn::{KnnConfig, KnnRefiner, KnnScope, KnnScratch};
+use lidarseg_runtime::point::Point;
 use lidarseg_runtime::projection::{Normalization, RangeProjector};
+use lidarseg_runtime::scanfile::ScanReader;
 use lidarseg_runtime::sensor::SensorConfig;
 use lidarseg_runtime::street::street_scan;
 use lidarseg_runtime::unprojection::unproject;
@@ -20,20 +26,71 @@ fn report(name: &str, mut times: Vec<Duration>) {
     times.sort();
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
     println!(
-        "{name:<22} median {:>7.3} ms   p90 {:>7.3} ms   max {:>7.3} ms",
+        "{name:<30} median {:>7.3} ms   p90 {:>7.3} ms   max {:>7.3} ms",
         ms(times[times.len() / 2]),
         ms(times[times.len() * 9 / 10]),
         ms(times[times.len() - 1]),
     );
 }
 
+/// Times `f` over [`RUNS`] runs.
+fn time(mut f: impl FnMut()) -> Vec<Duration> {
+    (0..RUNS)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed()
+        })
+        .collect()
+}
+
+/// Times projection and kNN refinement with `fork`, labelled `how`.
+fn stages(
+    how: &str,
+    fork: &mut impl Fork,
+    projector: &mut RangeProjector,
+    points: &[Point],
+    pixel_labels: &[u8],
+    labels: &mut [u8],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let mut failed = None;
+    report(
+        &format!("project ({how})"),
+        time(|| {
+            if let Err(e) = projector.project_on(points, fork) {
+                failed = Some(e);
+            }
+        }),
+    );
+    if let Some(e) = failed {
+        return Err(e.into());
+    }
+    let mut scratch = KnnScratch::new(projector.image());
+    for scope in [KnnScope::Occluded, KnnScope::All] {
+        let knn = KnnRefiner::new(KnnConfig {
+            scope,
+            ..KnnConfig::default()
+        })?;
+        report(
+            &format!("knn {scope:?} ({how})"),
+            time(|| knn.refine_on(projector, pixel_labels, 0, labels, &mut scratch, fork)),
+        );
+    }
+    Ok(())
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sensors/hdl64.toml");
     let sensor = SensorConfig::load(&path)?;
     let mut points = Vec::new();
-    street_scan(&sensor, 0, POINTS, &mut points);
+    let scan = std::env::args().skip(1).find(|a| a.ends_with(".bin"));
+    match &scan {
+        Some(file) => {
+            ScanReader::new().read_points(&PathBuf::from(file), sensor.max_points, &mut points)?
+        }
+        None => street_scan(&sensor, 0, POINTS, &mut points),
+    }
     let mut projector = RangeProjector::new(&sensor, Normalization::semantic_kitti());
-    let knn = KnnRefiner::new(KnnConfig::default())?;
     let pixels = sensor.image.pixels();
     // A prediction is piecewise constant: regions of 16 rows x 64 columns.
     let width = sensor.image.width;
@@ -41,31 +98,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|p| ((p % width / 64 + p / width / 16) % 19 + 1) as u8)
         .collect();
     let mut labels = vec![0u8; sensor.max_points];
-    let (mut t_proj, mut t_unproj, mut t_knn) = (Vec::new(), Vec::new(), Vec::new());
-    let mut stats = None;
-    for _ in 0..RUNS {
-        let t0 = Instant::now();
-        stats = Some(projector.project(&points)?);
-        let t1 = Instant::now();
-        unproject(&projector, &pixel_labels, 0, &mut labels);
-        let t2 = Instant::now();
-        knn.refine(&projector, &pixel_labels, 0, &mut labels);
-        let t3 = Instant::now();
-        t_proj.push(t1 - t0);
-        t_unproj.push(t2 - t1);
-        t_knn.push(t3 - t2);
-    }
-    let both: Vec<Duration> = t_proj.iter().zip(&t_unproj).map(|(a, b)| *a + *b).collect();
+    let stats = projector.project(&points)?;
     println!(
-        "scan: {} points on {}x{} ({:?}), {RUNS} runs",
+        "scan: {} ({} points on {}x{}, {stats:?}), {RUNS} runs",
+        scan.as_deref().unwrap_or("street canyon"),
         points.len(),
         sensor.image.height,
         sensor.image.width,
-        stats.ok_or("no run")?,
     );
-    report("project", t_proj);
-    report("unproject", t_unproj);
-    report("project + unproject", both);
-    report("knn refine (S=5,k=5)", t_knn);
+    report(
+        "unproject",
+        time(|| unproject(&projector, &pixel_labels, 0, &mut labels)),
+    );
+    stages(
+        "1 thread",
+        &mut Serial,
+        &mut projector,
+        &points,
+        &pixel_labels,
+        &mut labels,
+    )?;
+    let mut helper = Helper::spawn("bench-helper")?;
+    stages(
+        "helper",
+        &mut helper,
+        &mut projector,
+        &points,
+        &pixel_labels,
+        &mut labels,
+    )?;
     Ok(())
 }

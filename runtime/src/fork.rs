@@ -46,7 +46,8 @@ const WORK: u8 = 1;
 const DONE: u8 = 2;
 const EXIT: u8 = 3;
 
-/// Iterations the caller spins before parking while it waits for the helper's half.
+/// Iterations the caller spins before parking while it waits for the helper's half, and the
+/// helper after a job before it parks.
 const SPINS: u32 = 2_000;
 
 /// A type-erased pointer to the caller's closure; valid while the state is `WORK`.
@@ -107,6 +108,9 @@ impl Helper {
 }
 
 fn serve_jobs(shared: &Shared) {
+    // After a job the helper spins a while before it parks: the stages fork several times in
+    // a row, and waking a parked thread costs a system call and a scheduler round.
+    let mut idle = SPINS;
     loop {
         match shared.state.load(Ordering::Acquire) {
             WORK => {
@@ -124,8 +128,13 @@ fn serve_jobs(shared: &Shared) {
                 if let Some(caller) = caller {
                     caller.unpark();
                 }
+                idle = 0;
             }
             EXIT => return,
+            _ if idle < SPINS => {
+                idle += 1;
+                std::hint::spin_loop();
+            }
             _ => thread::park(),
         }
     }

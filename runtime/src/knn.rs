@@ -174,25 +174,23 @@ impl KnnRefiner {
         let image = projector.image();
         scratch.fit(image);
         // Only occluded points are ranked under `Occluded`: too few to pay for the map.
-        let with_map = self.config.scope == KnnScope::All;
-        uniform_windows(
-            projector,
-            self.config.window / 2,
-            pixel_labels,
-            with_map,
-            scratch,
-            fork,
-        );
+        if self.config.scope == KnnScope::All {
+            uniform_windows(
+                projector,
+                self.config.window / 2,
+                pixel_labels,
+                scratch,
+                fork,
+            );
+        }
         let uniform = &scratch.uniform;
         let point_pixel = projector.point_pixel();
         let n = point_pixel.len();
-        let mid = n / 2;
-        let (out_a, out_b) = out[..n].split_at_mut(mid);
         let ctx = Neighbourhood {
             refiner: self,
             width: image.width as isize,
             height: image.height as isize,
-            masked_ranges: &scratch.masked_ranges,
+            ranges: projector.range_image(),
             pixel_point: projector.pixel_point(),
             point_pixel,
             point_range: projector.point_range(),
@@ -200,6 +198,8 @@ impl KnnRefiner {
             uniform,
             ignore,
         };
+        let mid = ctx.balanced_split(n);
+        let (out_a, out_b) = out[..n].split_at_mut(mid);
         fork.join(|| ctx.label_run(0, out_a), || ctx.label_run(mid, out_b));
     }
 }
@@ -210,7 +210,6 @@ pub struct KnnScratch {
     lo: Vec<u8>,
     hi: Vec<u8>,
     uniform: Vec<bool>,
-    masked_ranges: Vec<f32>,
 }
 
 impl KnnScratch {
@@ -227,47 +226,34 @@ impl KnnScratch {
         self.lo.resize(pixels, 0);
         self.hi.resize(pixels, 0);
         self.uniform.resize(pixels, false);
-        self.masked_ranges.resize(pixels, f32::INFINITY);
     }
 }
 
-/// Writes into `scratch.masked_ranges` each pixel's range (infinite where empty), and, with
-/// `with_map`, marks in `scratch.uniform` each pixel whose (2 half + 1)-square window, wrapping in
+/// Marks in `scratch.uniform` each pixel whose (2 half + 1)-square window, wrapping in
 /// azimuth and cut at the top and bottom rows, shows a single label among its non-empty
 /// pixels: the minimum and maximum label over the window agree. Rows first, then columns.
 fn uniform_windows(
     projector: &RangeProjector,
     half: usize,
     labels: &[u8],
-    with_map: bool,
     scratch: &mut KnnScratch,
     fork: &mut impl Fork,
 ) {
     let image = projector.image();
-    let (pixel_point, ranges) = (projector.pixel_point(), projector.range_image());
+    let pixel_point = projector.pixel_point();
     let (w, h) = (image.width, image.height);
     let rows_a = h / 2;
     let split = rows_a * w;
     {
         let (lo_a, lo_b) = scratch.lo.split_at_mut(split);
         let (hi_a, hi_b) = scratch.hi.split_at_mut(split);
-        let (masked_a, masked_b) = scratch.masked_ranges.split_at_mut(split);
-        let rows = |range: std::ops::Range<usize>, lo, hi, masked: &mut [f32]| {
-            let points = &pixel_point[range.clone()];
-            if with_map {
-                row_extremes(w, half, points, &labels[range.clone()], lo, hi);
-            }
-            for ((m, &p), &r) in masked.iter_mut().zip(points).zip(&ranges[range]) {
-                *m = if p == EMPTY { f32::INFINITY } else { r };
-            }
+        let rows = |range: std::ops::Range<usize>, lo, hi| {
+            row_extremes(w, half, &pixel_point[range.clone()], &labels[range], lo, hi);
         };
         fork.join(
-            || rows(0..split, lo_a, hi_a, masked_a),
-            || rows(split..pixel_point.len(), lo_b, hi_b, masked_b),
+            || rows(0..split, lo_a, hi_a),
+            || rows(split..pixel_point.len(), lo_b, hi_b),
         );
-    }
-    if !with_map {
-        return;
     }
     let (lo, hi) = (&scratch.lo, &scratch.hi);
     let (uni_a, uni_b) = scratch.uniform.split_at_mut(split);
@@ -348,7 +334,8 @@ struct Neighbourhood<'a> {
     refiner: &'a KnnRefiner,
     width: isize,
     height: isize,
-    masked_ranges: &'a [f32],
+    /// Per pixel the range of its point, infinite where empty (so never within the cutoff).
+    ranges: &'a [f32],
     pixel_point: &'a [u32],
     point_pixel: &'a [u32],
     point_range: &'a [f32],
@@ -357,7 +344,45 @@ struct Neighbourhood<'a> {
     ignore: u8,
 }
 
+/// Points of which [`Neighbourhood::balanced_split`] looks at one.
+const SPLIT_STRIDE: usize = 32;
+
+/// The cost of ranking a point's neighbours, in units of the cost of a point that needs none.
+const RANKING_COST: usize = 16;
+
 impl Neighbourhood<'_> {
+    /// Whether point `i` keeps its pixel's label (or the ignore label) without ranking.
+    fn settled(&self, i: usize) -> bool {
+        let pixel = self.point_pixel[i];
+        if pixel == EMPTY {
+            return true;
+        }
+        let pixel = pixel as usize;
+        match self.refiner.config.scope {
+            KnnScope::All => self.uniform[pixel],
+            KnnScope::Occluded => self.pixel_point[pixel] as usize == i,
+        }
+    }
+
+    /// The index that splits points `0..n` into two runs of about equal work, estimated
+    /// from every [`SPLIT_STRIDE`]-th point. Scans are stored beam by beam, and how many
+    /// points need ranking depends on the beam, so the middle index can leave one thread
+    /// most of the work.
+    fn balanced_split(&self, n: usize) -> usize {
+        let cost = |i: usize| {
+            if self.settled(i) { 1 } else { RANKING_COST }
+        };
+        let total: usize = (0..n).step_by(SPLIT_STRIDE).map(cost).sum();
+        let mut seen = 0;
+        for i in (0..n).step_by(SPLIT_STRIDE) {
+            seen += cost(i);
+            if 2 * seen >= total {
+                return i;
+            }
+        }
+        n / 2
+    }
+
     /// Labels the points `first..first + out.len()`.
     fn label_run(&self, first: usize, out: &mut [u8]) {
         for (i, o) in (first..).zip(out.iter_mut()) {
@@ -372,11 +397,7 @@ impl Neighbourhood<'_> {
             return self.ignore;
         }
         let pixel = pixel as usize;
-        let settled = match self.refiner.config.scope {
-            KnnScope::All => self.uniform[pixel],
-            KnnScope::Occluded => self.pixel_point[pixel] as usize == i,
-        };
-        if settled {
+        if self.settled(i) {
             return self.pixel_labels[pixel];
         }
         let config = &self.refiner.config;
@@ -399,11 +420,14 @@ impl Neighbourhood<'_> {
                 u
             } as usize;
         }
-        // Every window position's weighted distance (infinite where empty or off the image)
-        // and label, in window order.
-        let cells = (s * s) as usize;
-        let mut dist = [f32::INFINITY; MAX_WINDOW * MAX_WINDOW];
-        let mut label = [0u8; MAX_WINDOW * MAX_WINDOW];
+        // The neighbours that may vote, in window order: the window positions on the image
+        // within the cutoff (an empty pixel's range is infinite). Written without branches
+        // on the distance, which no predictor guesses: every position is stored at the next
+        // free slot, which only a neighbour within the cutoff keeps.
+        let mut dist = [0.0f32; MAX_WINDOW * MAX_WINDOW + 1];
+        let mut label = [0u8; MAX_WINDOW * MAX_WINDOW + 1];
+        let own = self.pixel_labels[pixel];
+        let (mut lo, mut hi, mut within, mut same) = (u8::MAX, 0u8, 0usize, 0usize);
         for dv in 0..s {
             let v = v0 + dv - half;
             if v < 0 || v >= height {
@@ -412,25 +436,17 @@ impl Neighbourhood<'_> {
             let row = (v * width) as usize;
             let at = (dv * s) as usize;
             let weights = &self.refiner.weights[at..at + s as usize];
-            for ((&column, &weight), (d, l)) in columns
-                .iter()
-                .zip(weights)
-                .zip(dist[at..].iter_mut().zip(&mut label[at..]))
-            {
+            for (&column, &weight) in columns.iter().zip(weights) {
                 let n = row + column;
-                *d = (self.masked_ranges[n] - r).abs() * weight;
-                *l = self.pixel_labels[n];
-            }
-        }
-        // The neighbours that may vote lie within the cutoff; the others are pushed out.
-        let (mut lo, mut hi, mut within) = (u8::MAX, 0u8, 0usize);
-        for (d, &l) in dist[..cells].iter_mut().zip(&label[..cells]) {
-            if *d <= config.cutoff_m {
-                lo = lo.min(l);
-                hi = hi.max(l);
-                within += 1;
-            } else {
-                *d = f32::INFINITY;
+                let d = (self.ranges[n] - r).abs() * weight;
+                let l = self.pixel_labels[n];
+                let keep = d <= config.cutoff_m;
+                dist[within] = d;
+                label[within] = l;
+                lo = if keep { lo.min(l) } else { lo };
+                hi = if keep { hi.max(l) } else { hi };
+                within += usize::from(keep);
+                same += usize::from(keep & (l == own));
             }
         }
         // All of them carry one label (common at a surface's edge, where the window holds
@@ -438,20 +454,36 @@ impl Neighbourhood<'_> {
         if within > 0 && lo == hi && lo != self.ignore {
             return lo;
         }
-        // The k nearest, the earlier in window order on equal distances.
-        let mut nearest = [(0.0f32, 0u8); MAX_K];
+        // Whichever `take` of them are the nearest, at least `take - others` carry the
+        // pixel's own label: more than half when `take > 2 others`, a majority no order
+        // can change.
         let take = k.min(within);
-        for slot in &mut nearest[..take] {
-            let mut best = 0;
-            for j in 1..cells {
-                if dist[j] < dist[best] {
-                    best = j;
-                }
+        let others = within - same;
+        if own != self.ignore && take > 2 * others {
+            return own;
+        }
+        let (dist, label) = (&mut dist[..within], &label[..within]);
+        let mut nearest = [(0.0f32, 0u8); MAX_K];
+        if within <= k {
+            // All of them vote; the vote does not depend on their order.
+            for (slot, (&d, &l)) in nearest.iter_mut().zip(dist.iter().zip(label)) {
+                *slot = (d, l);
             }
-            *slot = (dist[best], label[best]);
+            return vote(&nearest[..take], self.ignore).unwrap_or(own);
+        }
+        // The k nearest, the earlier in window order on equal distances.
+        for slot in &mut nearest[..take] {
+            // The running minimum stays in a register: no load waits on the last compare.
+            let (mut best, mut least) = (0, dist[0]);
+            for (j, &d) in dist.iter().enumerate().skip(1) {
+                let closer = d < least;
+                best = if closer { j } else { best };
+                least = if closer { d } else { least };
+            }
+            *slot = (least, label[best]);
             dist[best] = f32::INFINITY;
         }
-        vote(&nearest[..take], self.ignore).unwrap_or(self.pixel_labels[pixel])
+        vote(&nearest[..take], self.ignore).unwrap_or(own)
     }
 }
 

@@ -9,6 +9,7 @@
 //! way per-pixel labels are turned back into per-point labels ([`unprojection`], [`knn`]).
 //! Training and serving call the same code, so they agree by construction.
 
+pub mod angle;
 pub mod bundle;
 pub mod class_table;
 pub mod classes;

@@ -1,6 +1,7 @@
 //! Spherical range projection of a scan into the network's input image.
 //!
-//! For a point p = (x, y, z) with range r = |p|: yaw = -atan2(y, x), pitch = asin(z / r),
+//! For a point p = (x, y, z) with range r = |p|: yaw = -atan2(y, x), pitch = asin(z / r)
+//! (both through [`crate::angle::atan2`]),
 //! u = floor(0.5 (yaw / pi + 1) W), v = floor((1 - (pitch - fov_down) / fov) H), both clamped
 //! into the image. Of the points that fall on one pixel the closest wins (the first of equal
 //! ranges). Every projected point keeps its pixel, so labels can be read back per point.
@@ -12,6 +13,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::angle::atan2;
 use crate::fork::{Fork, Serial};
 use crate::point::Point;
 use crate::sensor::{ImageSize, SensorConfig};
@@ -98,20 +100,24 @@ impl ProjectionParams {
     }
 
     /// The column of a point with these coordinates, clamped into the image.
+    #[inline]
     pub fn column(&self, x: f32, y: f32) -> usize {
-        let yaw = -y.atan2(x);
-        let u = (0.5 * (yaw / std::f32::consts::PI + 1.0) * self.image.width as f32).floor();
+        let yaw = -atan2(y, x);
+        let u = 0.5 * (yaw / std::f32::consts::PI + 1.0) * self.image.width as f32;
+        // For u >= 0 the truncating cast is the floor; below 0 both clamp to column 0.
         (u.max(0.0) as usize).min(self.image.width - 1)
     }
 
     /// The row of a point at `pitch` radians, clamped into the image.
+    #[inline]
     pub fn row(&self, pitch: f32) -> usize {
         let fov = self.fov_up - self.fov_down;
-        let v = ((1.0 - (pitch - self.fov_down) / fov) * self.image.height as f32).floor();
+        let v = (1.0 - (pitch - self.fov_down) / fov) * self.image.height as f32;
         (v.max(0.0) as usize).min(self.image.height - 1)
     }
 
     /// Where `p` projects: its pixel index `v * W + u` and range, or why it is skipped.
+    #[inline]
     pub fn locate(&self, p: &Point) -> Result<(usize, f32), Skip> {
         if !(p.is_finite() && p.remission.is_finite()) {
             return Err(Skip::NonFinite);
@@ -123,7 +129,8 @@ impl ProjectionParams {
         if r <= 0.0 {
             return Err(Skip::ZeroRange);
         }
-        let pitch = (p.z / r).clamp(-1.0, 1.0).asin();
+        // asin(z / r), as the angle of (horizontal range, z).
+        let pitch = atan2(p.z, (p.x * p.x + p.y * p.y).sqrt());
         if pitch < self.fov_down || pitch > self.fov_up {
             return Err(Skip::OutsideFov);
         }
@@ -170,28 +177,83 @@ impl ProjectionStats {
 }
 
 /// Locates each of `points` into `pixels` / `ranges` ([`EMPTY`] / 0 for a skipped point)
-/// and counts the skipped ones.
+/// and counts the skipped ones: [`ProjectionParams::locate`] for every point, computed without
+/// branches so that the compiler vectorises it, and compiled a second time for AVX2, taken
+/// when the CPU has it. Both use the same IEEE operations in the same order (no fused
+/// multiply-add), so every CPU projects a scan to the same bits.
 fn locate_all(
     params: &ProjectionParams,
     points: &[Point],
     pixels: &mut [u32],
     ranges: &mut [f32],
 ) -> ProjectionStats {
-    let mut stats = ProjectionStats::default();
-    for ((p, pixel), range) in points.iter().zip(pixels).zip(ranges) {
-        (*pixel, *range) = match params.locate(p) {
-            Ok((px, r)) => (px as u32, r),
-            Err(skip) => {
-                match skip {
-                    Skip::NonFinite => stats.non_finite += 1,
-                    Skip::ZeroRange => stats.zero_range += 1,
-                    Skip::OutsideFov => stats.outside_fov += 1,
-                }
-                (EMPTY, 0.0)
-            }
-        };
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { locate_all_avx2(params, points, pixels, ranges) };
     }
-    stats
+    locate_run(params, points, pixels, ranges)
+}
+
+/// [`locate_run`] compiled with AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn locate_all_avx2(
+    params: &ProjectionParams,
+    points: &[Point],
+    pixels: &mut [u32],
+    ranges: &mut [f32],
+) -> ProjectionStats {
+    locate_run(params, points, pixels, ranges)
+}
+
+/// The body of [`locate_all`].
+#[inline(always)]
+fn locate_run(
+    params: &ProjectionParams,
+    points: &[Point],
+    pixels: &mut [u32],
+    ranges: &mut [f32],
+) -> ProjectionStats {
+    let (width, height) = (params.image.width, params.image.height);
+    let (wf, hf) = (width as f32, height as f32);
+    let (last_col, last_row) = (width as i32 - 1, height as i32 - 1);
+    let fov = params.fov_up - params.fov_down;
+    let (mut non_finite, mut zero_range, mut outside_fov) = (0u32, 0u32, 0u32);
+    for ((p, pixel), range) in points.iter().zip(pixels).zip(ranges) {
+        let r = p.range();
+        let finite = p.x.is_finite()
+            & p.y.is_finite()
+            & p.z.is_finite()
+            & p.remission.is_finite()
+            & r.is_finite();
+        let positive = r > 0.0;
+        let pitch = atan2(p.z, (p.x * p.x + p.y * p.y).sqrt());
+        let inside = (pitch >= params.fov_down) & (pitch <= params.fov_up);
+        let yaw = -atan2(p.y, p.x);
+        // As `column` and `row`, in i32 (vector lanes); the truncating cast is the floor
+        // for values >= 0 and both clamp below 0.
+        let u = 0.5 * (yaw / std::f32::consts::PI + 1.0) * wf;
+        let v = (1.0 - (pitch - params.fov_down) / fov) * hf;
+        let col = (u.max(0.0) as i32).min(last_col);
+        let row = (v.max(0.0) as i32).min(last_row);
+        let ok = finite & positive & inside;
+        *pixel = if ok {
+            (row as u32) * width as u32 + col as u32
+        } else {
+            EMPTY
+        };
+        *range = if ok { r } else { 0.0 };
+        non_finite += u32::from(!finite);
+        zero_range += u32::from(finite & !positive);
+        outside_fov += u32::from(finite & positive & !inside);
+    }
+    ProjectionStats {
+        non_finite: non_finite as usize,
+        zero_range: zero_range as usize,
+        outside_fov: outside_fov as usize,
+        ..ProjectionStats::default()
+    }
 }
 
 /// Keeps, for each pixel `first..first + pixel_point.len()`, the closest of the points that
@@ -238,7 +300,10 @@ struct InputValues<'a> {
 impl InputValues<'_> {
     /// Fills the five channels of a run of pixels, given each pixel's point and range.
     fn fill(&self, pixel_point: &[u32], pixel_range: &[f32], channels: [&mut [f32]; CHANNELS]) {
-        let (means, stds) = (self.norm.means, self.norm.stds);
+        // Multiplications by the reciprocal: within a rounding of the division, and five
+        // divisions per pixel were a measurable share of the stage.
+        let means = self.norm.means;
+        let inv = self.norm.stds.map(|s| 1.0 / s);
         let [range_ch, x_ch, y_ch, z_ch, rem_ch] = channels;
         for (pixel, (&idx, &r)) in pixel_point.iter().zip(pixel_range).enumerate() {
             if idx == EMPTY {
@@ -249,11 +314,11 @@ impl InputValues<'_> {
                 rem_ch[pixel] = 0.0;
             } else {
                 let p = &self.points[idx as usize];
-                range_ch[pixel] = (r - means[0]) / stds[0];
-                x_ch[pixel] = (p.x - means[1]) / stds[1];
-                y_ch[pixel] = (p.y - means[2]) / stds[2];
-                z_ch[pixel] = (p.z - means[3]) / stds[3];
-                rem_ch[pixel] = (p.remission * self.inv_scale - means[4]) / stds[4];
+                range_ch[pixel] = (r - means[0]) * inv[0];
+                x_ch[pixel] = (p.x - means[1]) * inv[1];
+                y_ch[pixel] = (p.y - means[2]) * inv[2];
+                z_ch[pixel] = (p.z - means[3]) * inv[3];
+                rem_ch[pixel] = (p.remission * self.inv_scale - means[4]) * inv[4];
             }
         }
     }
@@ -305,7 +370,7 @@ impl RangeProjector {
             max_points: sensor.max_points,
             points: 0,
             pixel_point: vec![EMPTY; pixels],
-            pixel_range: vec![0.0; pixels],
+            pixel_range: vec![f32::INFINITY; pixels],
             point_pixel: vec![EMPTY; sensor.max_points],
             point_range: vec![0.0; sensor.max_points],
             input: vec![0.0; CHANNELS * pixels],
@@ -373,7 +438,7 @@ impl RangeProjector {
                 locate_all(&params, points_a, pixel_a, range_a)
             },
             || {
-                pixel_range.fill(0.0);
+                pixel_range.fill(f32::INFINITY);
                 stats_b = locate_all(&params, points_b, pixel_b, range_b);
             },
         );
@@ -458,7 +523,8 @@ impl RangeProjector {
         &self.pixel_point
     }
 
-    /// Per pixel: the range of the point it shows, 0 where empty.
+    /// Per pixel: the range of the point it shows, infinite where empty (nothing was seen
+    /// up to any range; the kNN refinement relies on it).
     pub fn range_image(&self) -> &[f32] {
         &self.pixel_range
     }
@@ -677,10 +743,45 @@ mod tests {
                     prop_assert!(proj.point_range()[winner] <= proj.point_range()[i]);
                 } else {
                     let p = points[i];
+                    // Within the arctangent's error of the library's asin.
                     let pitch = (p.z / p.range()).asin();
-                    prop_assert!(p.range() == 0.0 || pitch < proj.params().fov_down || pitch > proj.params().fov_up);
+                    let params = proj.params();
+                    prop_assert!(p.range() == 0.0 || pitch < params.fov_down + 1e-6 || pitch > params.fov_up - 1e-6);
                 }
             }
+        }
+
+        #[test]
+        fn the_vectorised_loop_locates_every_point_as_locate_does(
+            points in prop::collection::vec(prop_oneof![any_point(), finite_point()], 0..300),
+            h in 1usize..80, w in 1usize..3000,
+        ) {
+            let params = ProjectionParams::of(&sensor(h, w, 300));
+            let (mut pixels, mut ranges) = (vec![0u32; points.len()], vec![0f32; points.len()]);
+            let stats = locate_all(&params, &points, &mut pixels, &mut ranges);
+            let (mut generic_pixels, mut generic_ranges) = (pixels.clone(), ranges.clone());
+            let generic = locate_run(&params, &points, &mut generic_pixels, &mut generic_ranges);
+            prop_assert_eq!(stats, generic, "the AVX2 and the generic loop agree");
+            prop_assert_eq!(&pixels, &generic_pixels);
+            prop_assert_eq!(&ranges, &generic_ranges);
+            let mut expected = ProjectionStats::default();
+            for (i, p) in points.iter().enumerate() {
+                match params.locate(p) {
+                    Ok((pixel, r)) => {
+                        prop_assert_eq!(pixels[i] as usize, pixel, "point {:?}", p);
+                        prop_assert_eq!(ranges[i], r);
+                    }
+                    Err(skip) => {
+                        prop_assert_eq!(pixels[i], EMPTY, "point {:?} skipped as {:?}", p, skip);
+                        match skip {
+                            Skip::NonFinite => expected.non_finite += 1,
+                            Skip::ZeroRange => expected.zero_range += 1,
+                            Skip::OutsideFov => expected.outside_fov += 1,
+                        }
+                    }
+                }
+            }
+            prop_assert_eq!(stats, expected);
         }
 
         #[test]

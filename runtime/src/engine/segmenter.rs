@@ -122,7 +122,6 @@ pub struct Segmenter {
     input: Arc<Tensor>,
     channel_to_train: Vec<TrainId>,
     ignore: TrainId,
-    best: Vec<f32>,
     pixel_channels: Vec<u8>,
     scratch: LabelScratch,
     helper: Option<Helper>,
@@ -154,7 +153,6 @@ impl Segmenter {
             knn,
             input: Arc::new(input),
             ignore,
-            best: vec![f32::NEG_INFINITY; pixels],
             pixel_channels: vec![0; pixels],
             scratch: LabelScratch::new(sensor.max_points, image),
             helper: if helper {
@@ -277,11 +275,10 @@ impl Segmenter {
             )));
         }
         let mid = pixels / 2;
-        let (best_a, best_b) = self.best.split_at_mut(mid);
         let (channels_a, channels_b) = self.pixel_channels.split_at_mut(mid);
         self.helper.join(
-            || argmax_run(values, pixels, 0, best_a, channels_a),
-            || argmax_run(values, pixels, mid, best_b, channels_b),
+            || argmax_run(values, pixels, 0, channels_a),
+            || argmax_run(values, pixels, mid, channels_b),
         );
         Ok(())
     }
@@ -308,19 +305,63 @@ pub fn warm_networks(bundle: &mut LoadedBundle) -> Result<(), SegmentError> {
     warm_pair(&mut bundle.backbone, &mut bundle.head, Arc::new(input))
 }
 
-/// Per pixel `offset..offset + best.len()` of `pixels`-pixel planes of logits `values`: the
-/// channel of the largest logit (the first on ties), and that logit.
-fn argmax_run(values: &[f32], pixels: usize, offset: usize, best: &mut [f32], channels: &mut [u8]) {
-    best.fill(f32::NEG_INFINITY);
-    channels.fill(0);
-    for (c, plane) in values.chunks_exact(pixels).enumerate() {
-        let c = c as u8;
-        let plane = &plane[offset..offset + best.len()];
-        // Branch-free, so that the compiler vectorises it.
-        for ((best, channel), &v) in best.iter_mut().zip(channels.iter_mut()).zip(plane) {
-            let better = v > *best;
-            *best = if better { v } else { *best };
-            *channel = if better { c } else { *channel };
+/// Pixels per tile of [`argmax_run`]: its running maxima and channels stay in the first-level
+/// cache while every channel's plane streams past once.
+const ARGMAX_TILE: usize = 1024;
+
+/// Per pixel `offset..offset + channels.len()` of `pixels`-pixel planes of logits `values`:
+/// the channel of the largest logit (the first on ties).
+fn argmax_run(values: &[f32], pixels: usize, offset: usize, channels: &mut [u8]) {
+    let mut best = [f32::NEG_INFINITY; ARGMAX_TILE];
+    for (t, channels) in channels.chunks_mut(ARGMAX_TILE).enumerate() {
+        let start = offset + t * ARGMAX_TILE;
+        let best = &mut best[..channels.len()];
+        best.fill(f32::NEG_INFINITY);
+        channels.fill(0);
+        for (c, plane) in values.chunks_exact(pixels).enumerate() {
+            let c = c as u8;
+            let plane = &plane[start..start + best.len()];
+            // Branch-free, so that the compiler vectorises it.
+            for ((best, channel), &v) in best.iter_mut().zip(channels.iter_mut()).zip(plane) {
+                let better = v > *best;
+                *best = if better { v } else { *best };
+                *channel = if better { c } else { *channel };
+            }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn argmax_takes_the_first_largest_channel_across_tiles_and_halves() {
+        let (k, pixels) = (5usize, 3 * ARGMAX_TILE + 17);
+        // Logits with many ties: small integers from a fixed pseudo-random sequence.
+        let mut state = 12345u32;
+        let values: Vec<f32> = (0..k * pixels)
+            .map(|_| {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (state >> 28) as f32
+            })
+            .collect();
+        let expected: Vec<u8> = (0..pixels)
+            .map(|p| {
+                let mut best = 0;
+                for c in 1..k {
+                    if values[c * pixels + p] > values[best * pixels + p] {
+                        best = c;
+                    }
+                }
+                best as u8
+            })
+            .collect();
+        let mid = pixels / 2;
+        let mut channels = vec![99u8; pixels];
+        let (a, b) = channels.split_at_mut(mid);
+        argmax_run(&values, pixels, 0, a);
+        argmax_run(&values, pixels, mid, b);
+        assert_eq!(channels, expected);
     }
 }
