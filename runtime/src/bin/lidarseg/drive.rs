@@ -171,6 +171,28 @@ impl Tally {
     }
 }
 
+/// How long before a scan is due the vehicle reads it at the latest.
+const READ_AHEAD: Duration = Duration::from_millis(20);
+
+/// Takes labels until those of scan `sequence` are in (or it was dropped), or until `until`.
+fn drain_until_answered(
+    receiver: &LabelsReceiver,
+    tally: &mut Tally,
+    sequence: u64,
+    until: Instant,
+) -> anyhow::Result<()> {
+    while tally.pending.contains_key(&sequence) {
+        let now = Instant::now();
+        if now >= until {
+            break;
+        }
+        if let Some(sample) = receiver.receive(until - now)? {
+            tally.take(&sample);
+        }
+    }
+    Ok(())
+}
+
 fn drain(receiver: &LabelsReceiver, tally: &mut Tally, until: Instant) -> anyhow::Result<()> {
     loop {
         let now = Instant::now();
@@ -249,12 +271,21 @@ pub fn drive(
     let period = Duration::from_secs_f64(1.0 / options.rate);
     let start = Instant::now();
     let mut last_print = start;
+    let mut last_sent = None;
     for i in 0..options.scans {
-        source.read(i, options.max_points, &mut points, &mut truth)?;
         let due = start + period.mul_f64(i as f64);
+        // A sensor driver has its next scan ready; this one reads it from disk. It does so
+        // once the runtime has answered the last scan (or shortly before this one is due),
+        // so that the reading does not take a core from the scan being processed.
+        if let Some(sequence) = last_sent {
+            let latest = due.checked_sub(READ_AHEAD).unwrap_or(due);
+            drain_until_answered(&receiver, &mut tally, sequence, latest)?;
+        }
+        source.read(i, options.max_points, &mut points, &mut truth)?;
         drain(&receiver, &mut tally, due)?;
         let header = sender.send(&points, 0)?;
         tally.sent_log.push((header.sequence, now_ns()));
+        last_sent = Some(header.sequence);
         tally.report.sent += 1;
         tally.pending.insert(
             header.sequence,
