@@ -102,18 +102,34 @@ impl ProjectionParams {
     /// The column of a point with these coordinates, clamped into the image.
     #[inline]
     pub fn column(&self, x: f32, y: f32) -> usize {
-        let yaw = -atan2(y, x);
-        let u = 0.5 * (yaw / std::f32::consts::PI + 1.0) * self.image.width as f32;
         // For u >= 0 the truncating cast is the floor; below 0 both clamp to column 0.
-        (u.max(0.0) as usize).min(self.image.width - 1)
+        (self.u(x, y).max(0.0) as usize).min(self.image.width - 1)
     }
 
     /// The row of a point at `pitch` radians, clamped into the image.
     #[inline]
     pub fn row(&self, pitch: f32) -> usize {
+        (self.v(pitch).max(0.0) as usize).min(self.image.height - 1)
+    }
+
+    /// The unclamped, unfloored column coordinate of a point with these coordinates.
+    #[inline(always)]
+    fn u(&self, x: f32, y: f32) -> f32 {
+        let yaw = -atan2(y, x);
+        0.5 * (yaw / std::f32::consts::PI + 1.0) * self.image.width as f32
+    }
+
+    /// The unclamped, unfloored row coordinate of a point at `pitch` radians.
+    #[inline(always)]
+    fn v(&self, pitch: f32) -> f32 {
         let fov = self.fov_up - self.fov_down;
-        let v = (1.0 - (pitch - self.fov_down) / fov) * self.image.height as f32;
-        (v.max(0.0) as usize).min(self.image.height - 1)
+        (1.0 - (pitch - self.fov_down) / fov) * self.image.height as f32
+    }
+
+    /// The pitch of `p` in radians: asin(z / r), as the angle of (horizontal range, z).
+    #[inline(always)]
+    fn pitch(p: &Point) -> f32 {
+        atan2(p.z, (p.x * p.x + p.y * p.y).sqrt())
     }
 
     /// Where `p` projects: its pixel index `v * W + u` and range, or why it is skipped.
@@ -129,8 +145,7 @@ impl ProjectionParams {
         if r <= 0.0 {
             return Err(Skip::ZeroRange);
         }
-        // asin(z / r), as the angle of (horizontal range, z).
-        let pitch = atan2(p.z, (p.x * p.x + p.y * p.y).sqrt());
+        let pitch = Self::pitch(p);
         if pitch < self.fov_down || pitch > self.fov_up {
             return Err(Skip::OutsideFov);
         }
@@ -215,10 +230,8 @@ fn locate_run(
     pixels: &mut [u32],
     ranges: &mut [f32],
 ) -> ProjectionStats {
-    let (width, height) = (params.image.width, params.image.height);
-    let (wf, hf) = (width as f32, height as f32);
-    let (last_col, last_row) = (width as i32 - 1, height as i32 - 1);
-    let fov = params.fov_up - params.fov_down;
+    let width = params.image.width;
+    let (last_col, last_row) = (width as i32 - 1, params.image.height as i32 - 1);
     let (mut non_finite, mut zero_range, mut outside_fov) = (0u32, 0u32, 0u32);
     for ((p, pixel), range) in points.iter().zip(pixels).zip(ranges) {
         let r = p.range();
@@ -228,15 +241,11 @@ fn locate_run(
             & p.remission.is_finite()
             & r.is_finite();
         let positive = r > 0.0;
-        let pitch = atan2(p.z, (p.x * p.x + p.y * p.y).sqrt());
+        let pitch = ProjectionParams::pitch(p);
         let inside = (pitch >= params.fov_down) & (pitch <= params.fov_up);
-        let yaw = -atan2(p.y, p.x);
-        // As `column` and `row`, in i32 (vector lanes); the truncating cast is the floor
-        // for values >= 0 and both clamp below 0.
-        let u = 0.5 * (yaw / std::f32::consts::PI + 1.0) * wf;
-        let v = (1.0 - (pitch - params.fov_down) / fov) * hf;
-        let col = (u.max(0.0) as i32).min(last_col);
-        let row = (v.max(0.0) as i32).min(last_row);
+        // As `column` and `row`, clamped in i32 (vector lanes).
+        let col = (params.u(p.x, p.y).max(0.0) as i32).min(last_col);
+        let row = (params.v(pitch).max(0.0) as i32).min(last_row);
         let ok = finite & positive & inside;
         *pixel = if ok {
             (row as u32) * width as u32 + col as u32

@@ -181,7 +181,24 @@ fn drain_until_answered(
     sequence: u64,
     until: Instant,
 ) -> anyhow::Result<()> {
-    while tally.pending.contains_key(&sequence) {
+    drain_while(receiver, tally, until, |t| {
+        t.pending.contains_key(&sequence)
+    })
+}
+
+/// Takes labels until `until`.
+fn drain(receiver: &LabelsReceiver, tally: &mut Tally, until: Instant) -> anyhow::Result<()> {
+    drain_while(receiver, tally, until, |_| true)
+}
+
+/// Takes labels while `waiting` holds for the tally, until `until`.
+fn drain_while(
+    receiver: &LabelsReceiver,
+    tally: &mut Tally,
+    until: Instant,
+    waiting: impl Fn(&Tally) -> bool,
+) -> anyhow::Result<()> {
+    while waiting(tally) {
         let now = Instant::now();
         if now >= until {
             break;
@@ -191,18 +208,6 @@ fn drain_until_answered(
         }
     }
     Ok(())
-}
-
-fn drain(receiver: &LabelsReceiver, tally: &mut Tally, until: Instant) -> anyhow::Result<()> {
-    loop {
-        let now = Instant::now();
-        if now >= until {
-            return Ok(());
-        }
-        if let Some(sample) = receiver.receive(until - now)? {
-            tally.take(&sample);
-        }
-    }
 }
 
 /// Waits up to `timeout` for a runtime to publish its class table under `names`.
