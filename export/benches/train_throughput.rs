@@ -2,29 +2,50 @@
 //! Lovasz-softmax, backward, optimiser update) on crops of the config's size and batch, with
 //! inputs prepared beforehand, the way the trainer sees them from its background loader.
 //!
-//! `cargo bench -p lidarseg-export --bench train_throughput -- [CONFIG] [STEPS]` (default
-//! `configs/train/base.toml 30`); prints the model, the batch shape, and samples/s. The
-//! per-epoch figure of a real run (loader included) is in its `metrics.jsonl`.
+//! Steps run on the config's `optim.replicas` threads, as in the trainer; `--replicas N`
+//! overrides it (compare 1 and 2 to see what data parallelism buys on this machine).
+//!
+//! `cargo bench -p lidarseg-export --bench train_throughput -- [CONFIG] [STEPS] [--replicas N]`
+//! (default `configs/train/base.toml 30`); prints the model, the batch shape, and samples/s.
+//! The per-epoch figure of a real run (loader included) is in its `metrics.jsonl`.
 
 use std::path::Path;
 use std::time::Instant;
 
-use burn::optim::GradientsParams;
-use burn::tensor::{Distribution, Int, Tensor};
-use lidarseg_export::loss::{Target, base_loss};
+use burn::tensor::Tensor;
+use lidarseg_export::dataset::loader::Batch;
+use lidarseg_export::loss::base_loss;
 use lidarseg_export::model::SegmentationModel;
 use lidarseg_export::train::base::optimizer;
 use lidarseg_export::train::config::TrainConfig;
 use lidarseg_export::train::device::training_device;
+use lidarseg_export::train::replicas::Replicas;
+use lidarseg_export::train::tensors::{input_tensor, target};
+use lidarseg_runtime::class_table::IGNORE_TARGET;
+use lidarseg_runtime::projection::CHANNELS;
 use lidarseg_runtime::sensor::SensorConfig;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 const CLASSES: usize = 16;
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with("--"))
-        .collect();
+/// Any error of the bench; `Send` so the replicas' parts can return it from their threads.
+type BenchError = Box<dyn std::error::Error + Send + Sync>;
+
+fn main() -> Result<(), BenchError> {
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let replicas = match args.iter().position(|a| a == "--replicas") {
+        Some(i) => {
+            let value = args
+                .get(i + 1)
+                .ok_or("--replicas needs a number")?
+                .parse()?;
+            args.drain(i..i + 2);
+            Some(value)
+        }
+        None => None,
+    };
+    args.retain(|a| !a.starts_with("--"));
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let config_path = args
         .iter()
@@ -32,7 +53,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map_or_else(|| root.join("configs/train/base.toml"), |a| a.into());
     let steps: usize = args.iter().find_map(|a| a.parse().ok()).unwrap_or(30);
     std::env::set_current_dir(&root)?;
-    let config = TrainConfig::load(&config_path)?;
+    let mut config = TrainConfig::load(&config_path)?;
+    if let Some(replicas) = replicas {
+        config.optim.replicas = replicas;
+        config.validate()?;
+    }
     let model_config = config.model.resolve()?;
     let sensor = SensorConfig::load(&config.data.sensor)?;
     let (b, h, w) = (
@@ -44,33 +69,55 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     device.seed(config.seed);
     let mut model = SegmentationModel::new(&model_config, CLASSES, &device)?;
     let mut optim = optimizer(&config);
+    let replicas = Replicas::new(config.optim.replicas)?;
     let weights = Tensor::<1>::ones([CLASSES], &device);
-    let batches: Vec<(Tensor<4>, Target)> = (0..4)
-        .map(|_| {
-            let x = Tensor::<4>::random([b, 5, h, w], Distribution::Normal(0.0, 1.0), &device);
-            let labels = Tensor::<3, Int>::random(
-                [b, h, w],
-                Distribution::Uniform(0.0, CLASSES as f64 + 1.0),
-                &device,
-            );
-            (x, Target::from_labels(labels, CLASSES as i64))
+    let loss = {
+        let device = device.clone();
+        move |model: &SegmentationModel, part: &Batch| -> Result<Tensor<1>, BenchError> {
+            let logits = model.forward(input_tensor(part, &device));
+            Ok(base_loss(logits, &target(part, &device), Some(&weights))?)
+        }
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let batches: Vec<Batch> = (0..4)
+        .map(|_| Batch {
+            inputs: (0..b * CHANNELS * h * w)
+                .map(|_| rng.random::<f32>() * 2.0 - 1.0)
+                .collect(),
+            // A tenth of the pixels ignored, as empty pixels are in a scan.
+            targets: (0..b * h * w)
+                .map(|_| {
+                    if rng.random::<f32>() < 0.1 {
+                        IGNORE_TARGET
+                    } else {
+                        rng.random_range(0..CLASSES as u8)
+                    }
+                })
+                .collect(),
+            size: b,
+            height: h,
+            width: w,
+            frames: vec![(0, 0); b],
         })
         .collect();
     println!(
-        "{}: {:.3} M parameters, batch {b} x 5 x {h} x {w}, {steps} steps after 3 warm-up",
+        "{}: {:.3} M parameters, batch {b} x 5 x {h} x {w} on {} replica(s), {steps} steps after 3 warm-up",
         config_path.display(),
-        model_config.num_params(CLASSES) as f64 / 1e6
+        model_config.num_params(CLASSES) as f64 / 1e6,
+        replicas.count()
     );
     let mut started = Instant::now();
     for i in 0..steps + 3 {
         if i == 3 {
             started = Instant::now();
         }
-        let (x, target) = &batches[i % batches.len()];
-        let loss = base_loss(model.forward(x.clone()), target, Some(&weights))?;
-        let _value: f32 = loss.clone().into_scalar();
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(config.optim.lr, model, grads);
+        let step = replicas.gradients(
+            &model,
+            &batches[i % batches.len()],
+            (config.seed, i as u64),
+            loss.clone(),
+        )?;
+        model = optim.step(config.optim.lr, model, step.grads);
     }
     let seconds = started.elapsed().as_secs_f64();
     println!(

@@ -34,7 +34,7 @@ pub struct FineTuneArgs {
     /// The few-shot schedule.
     #[arg(long, default_value = "configs/train/fewshot.toml")]
     config: PathBuf,
-    /// Override the config's number of steps.
+    /// Run exactly this many steps (the config's `steps` and `passes` give way).
     #[arg(long)]
     steps: Option<usize>,
 }
@@ -45,6 +45,7 @@ pub fn run(args: &FineTuneArgs) -> anyhow::Result<()> {
     if let Some(steps) = args.steps {
         anyhow::ensure!(steps > 0, "--steps must be at least 1");
         config.optim.steps = steps;
+        config.optim.passes = 0;
     }
     anyhow::ensure!(args.shots > 0, "--shots must be at least 1");
     let method = Method::named(&args.method)?;

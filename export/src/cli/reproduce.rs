@@ -37,7 +37,7 @@ pub struct ReproduceArgs {
     /// The few-shot schedule of every cell.
     #[arg(long, default_value = "configs/train/fewshot.toml")]
     config: PathBuf,
-    /// Override the config's number of steps.
+    /// Run exactly this many steps (the config's `steps` and `passes` give way).
     #[arg(long)]
     steps: Option<usize>,
 }
@@ -48,6 +48,7 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
     if let Some(steps) = args.steps {
         anyhow::ensure!(steps > 0, "--steps must be at least 1");
         config.optim.steps = steps;
+        config.optim.passes = 0;
     }
     let methods = args
         .methods

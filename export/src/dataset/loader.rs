@@ -84,6 +84,34 @@ pub struct Batch {
     pub frames: Vec<(u32, u32)>,
 }
 
+impl Batch {
+    /// The batch cut into `parts` consecutive batches of near-equal size (the first ones one
+    /// sample larger), or fewer when it holds fewer samples; every part holds at least one.
+    pub fn split(&self, parts: usize) -> Vec<Batch> {
+        let parts = parts.clamp(1, self.size.max(1));
+        let input_len = self.inputs.len() / self.size.max(1);
+        let target_len = self.targets.len() / self.size.max(1);
+        let (base, extra) = (self.size / parts, self.size % parts);
+        let mut start = 0;
+        (0..parts)
+            .map(|i| {
+                let size = base + usize::from(i < extra);
+                let range = start..start + size;
+                start += size;
+                Batch {
+                    inputs: self.inputs[range.start * input_len..range.end * input_len].to_vec(),
+                    targets: self.targets[range.start * target_len..range.end * target_len]
+                        .to_vec(),
+                    size,
+                    height: self.height,
+                    width: self.width,
+                    frames: self.frames[range].to_vec(),
+                }
+            })
+            .collect()
+    }
+}
+
 /// A value drawn from the seed, the epoch and a position, independent of any other draw.
 fn stream_seed(seed: u64, epoch: u64, position: u64) -> u64 {
     // SplitMix64 over the three, so neighbouring positions give unrelated streams.
@@ -244,5 +272,34 @@ impl Drop for EpochBatches {
             // A worker that panicked has nothing left to clean up.
             let _ = w.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_keeps_every_sample_in_order() {
+        let (c, h, w) = (5, 2, 3);
+        let size = 5;
+        let batch = Batch {
+            inputs: (0..size * c * h * w).map(|v| v as f32).collect(),
+            targets: (0..size * h * w).map(|v| v as u8).collect(),
+            size,
+            height: h,
+            width: w,
+            frames: (0..size as u32).map(|f| (8, f)).collect(),
+        };
+        let parts = batch.split(2);
+        assert_eq!(parts.iter().map(|p| p.size).collect::<Vec<_>>(), [3, 2]);
+        assert_eq!(parts[1].frames, [(8, 3), (8, 4)]);
+        assert_eq!(parts[1].inputs[0], (3 * c * h * w) as f32);
+        let joined: Vec<f32> = parts.iter().flat_map(|p| p.inputs.clone()).collect();
+        assert_eq!(joined, batch.inputs);
+        let joined: Vec<u8> = parts.iter().flat_map(|p| p.targets.clone()).collect();
+        assert_eq!(joined, batch.targets);
+        assert_eq!(batch.split(9).len(), size);
+        assert_eq!(batch.split(0), vec![batch.clone()]);
     }
 }

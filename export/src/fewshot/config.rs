@@ -10,7 +10,8 @@ use lidarseg_runtime::config::{ConfigError, InvalidValue, read_toml};
 
 use crate::dataset::augment::AugmentConfig;
 use crate::train::config::{
-    LoaderSettings, check_counts, check_fraction, check_positive, check_power,
+    LoaderSettings, check_counts, check_fraction, check_positive, check_power, check_replicas,
+    one_replica,
 };
 
 /// A whole few-shot configuration.
@@ -48,7 +49,8 @@ pub struct FewShotEval {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FewShotOptim {
-    /// Learning rate at step 0, decayed as `lr * (1 - t / steps)^0.9` (MiB's poly schedule).
+    /// Learning rate at step 0, decayed as `lr * (1 - t / T)^0.9` over the run's `T` steps
+    /// (MiB's poly schedule; `T` from [`FewShotConfig::total_steps`]).
     pub lr: f64,
     /// SGD momentum.
     pub momentum: f64,
@@ -56,8 +58,18 @@ pub struct FewShotOptim {
     pub weight_decay: f64,
     /// Samples per step.
     pub batch_size: usize,
-    /// Optimiser steps of the run, over as many passes of the shot scans as they take.
+    /// Optimiser steps of the run at least, over as many passes of the shot scans as they
+    /// take.
     pub steps: usize,
+    /// Passes over the shot scans the run makes at least: more shots bring more distinct
+    /// scans, and a fixed number of steps would see each of them fewer times (100 shots at
+    /// 400 steps scored no better than 10). Runs written before this key existed read as 0.
+    #[serde(default)]
+    pub passes: usize,
+    /// Threads sharing each step (data parallel, as `optim.replicas` of base training); at
+    /// most `batch_size`. Runs written before this key existed read as 1.
+    #[serde(default = "one_replica")]
+    pub replicas: usize,
     /// Weight of the distillation term.
     pub kd_weight: f64,
 }
@@ -87,18 +99,28 @@ impl FewShotConfig {
         check_counts(&[
             ("optim.batch_size", o.batch_size),
             ("optim.steps", o.steps),
+            ("optim.replicas", o.replicas),
             ("crop_width", self.crop_width),
             ("min_points", self.min_points),
             ("loader.workers", self.loader.workers),
             ("loader.prefetch", self.loader.prefetch),
             ("eval.frame_stride", self.eval.frame_stride),
         ])?;
-        Ok(())
+        check_replicas(o.replicas, o.batch_size)
     }
 
-    /// The learning rate of step `step` (0-based).
-    pub fn learning_rate(&self, step: usize) -> f64 {
-        let left = 1.0 - step as f64 / self.optim.steps as f64;
+    /// Steps of a run over `scans` shot scans: `optim.steps`, or more where `optim.passes`
+    /// passes of `ceil(scans / batch_size)` batches need more.
+    pub fn total_steps(&self, scans: usize) -> usize {
+        let per_pass = scans.div_ceil(self.optim.batch_size);
+        self.optim
+            .steps
+            .max(self.optim.passes.saturating_mul(per_pass))
+    }
+
+    /// The learning rate of step `step` (0-based) of a run of `total` steps.
+    pub fn learning_rate(&self, step: usize, total: usize) -> f64 {
+        let left = 1.0 - step as f64 / total.max(1) as f64;
         self.optim.lr * left.max(0.0).powf(0.9)
     }
 }
@@ -111,13 +133,45 @@ mod tests {
     fn the_repository_config_loads_and_bad_values_name_their_key() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/train/fewshot.toml");
         let config = FewShotConfig::load(&path).unwrap();
-        assert!(config.learning_rate(0) > config.learning_rate(config.optim.steps / 2));
-        assert_eq!(config.learning_rate(config.optim.steps), 0.0);
+        let total = config.total_steps(40);
+        assert!(config.learning_rate(0, total) > config.learning_rate(total / 2, total));
+        assert_eq!(config.learning_rate(total, total), 0.0);
         let mut bad = config.clone();
         bad.optim.steps = 0;
         assert_eq!(bad.validate().unwrap_err().key, "optim.steps");
-        let mut bad = config;
+        let mut bad = config.clone();
         bad.optim.kd_weight = -1.0;
         assert_eq!(bad.validate().unwrap_err().key, "optim.kd_weight");
+        let mut bad = config;
+        bad.optim.replicas = bad.optim.batch_size + 1;
+        let err = bad.validate().unwrap_err();
+        assert_eq!(err.key, "optim.replicas");
+        assert!(
+            err.to_string().contains("exceeds optim.batch_size"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn the_schedule_grows_with_the_shot_scans_past_its_floor() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/train/fewshot.toml");
+        let mut config = FewShotConfig::load(&path).unwrap();
+        config.optim.steps = 400;
+        config.optim.passes = 8;
+        config.optim.batch_size = 2;
+        // 10 shots of 4 classes: 40 scans, 20 batches a pass; the floor holds.
+        assert_eq!(config.total_steps(40), 400);
+        // 100 shots: 371 distinct scans, 186 batches a pass.
+        assert_eq!(config.total_steps(371), 8 * 186);
+        config.optim.passes = 0;
+        assert_eq!(config.total_steps(371), 400);
+        let older = std::fs::read_to_string(&path)
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with("passes"))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let older: FewShotConfig = toml::from_str(&older).unwrap();
+        assert_eq!(older.optim.passes, 0);
     }
 }

@@ -17,7 +17,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::GradientsParams;
+use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
 use lidarseg_runtime::class_table::{ChannelRole, ClassTable, TargetPolicy};
@@ -29,17 +29,18 @@ use super::config::FewShotConfig;
 use super::init::with_mib_novel_head;
 use super::method::Method;
 use super::shots::{ShotError, ShotSelection, draw_shots, scans_containing};
-use crate::dataset::loader::{EpochBatches, LoaderConfig};
+use crate::dataset::loader::{Batch, EpochBatches, LoaderConfig};
 use crate::eval::metrics::Scores;
 use crate::loss::fewshot::teacher_probabilities;
 use crate::loss::{LossError, class_weights};
-use crate::model::ModelError;
+use crate::model::{ModelError, SegmentationModel};
 use crate::train::base::{
     EpochRecord, TrainError, TrainObserver, append_metrics, knn_refiner, prepare, present_frames,
     score, sgd, write_file,
 };
 use crate::train::checkpoint::{CheckpointError, RunDir, SavedRun, write_toml};
 use crate::train::device::{inference_device, training_device};
+use crate::train::replicas::{ReplicaError, Replicas, StepGradients};
 use crate::train::tensors::{input_tensor, target};
 
 /// Why an adaptation run stopped.
@@ -57,6 +58,9 @@ pub enum FineTuneError {
     /// A loss could not be computed.
     #[error(transparent)]
     Loss(#[from] LossError),
+    /// A data-parallel step failed.
+    #[error(transparent)]
+    Replica(#[from] ReplicaError),
     /// The base model cannot take a novel head.
     #[error("base run {run}: {source}")]
     Model {
@@ -221,6 +225,12 @@ pub fn finetune(
         model.heads[0] = model.heads[0].clone().no_grad();
     }
     let frozen_backbone = job.method.freeze_backbone.then(|| teacher.backbone.clone());
+    if frozen_backbone.is_some() {
+        // The features come from the teacher's copy; the model's own backbone (the same
+        // weights) stays out of the autodiff graph, or every step's fork of it would leave a
+        // tracked leaf per parameter behind that no backward pass ever frees.
+        model.backbone = model.backbone.clone().no_grad();
+    }
     let mut optim = sgd(job.config.optim.momentum, job.config.optim.weight_decay);
     let source = prepared.source(
         base.stats.normalization,
@@ -236,39 +246,47 @@ pub fn finetune(
         workers: job.config.loader.workers,
         prefetch: job.config.loader.prefetch,
     };
-    let (train_device, infer_device) = (training_device(), inference_device());
+    let replicas = Replicas::new(job.config.optim.replicas).map_err(TrainError::from)?;
+    let loss = {
+        let (train_device, infer_device) = (training_device(), inference_device());
+        let (method, kd_weight) = (job.method, job.config.optim.kd_weight);
+        let teacher = method.needs_teacher().then(|| teacher.clone());
+        move |model: &SegmentationModel, part: &Batch| -> Result<Tensor<1>, FineTuneError> {
+            let logits = match &frozen_backbone {
+                Some(backbone) => {
+                    let features = backbone.forward(input_tensor(part, &infer_device));
+                    model.head_forward(features.to_device(&train_device))
+                }
+                None => model.forward(input_tensor(part, &train_device)),
+            };
+            let teacher_probs = teacher.as_ref().map(|teacher| {
+                teacher_probabilities(teacher.forward(input_tensor(part, &infer_device)))
+                    .to_device(&train_device)
+            });
+            Ok(method.loss(
+                logits,
+                &target(part, &train_device),
+                Some(&weights),
+                teacher_probs,
+                old,
+                kd_weight,
+            )?)
+        }
+    };
     let started = Instant::now();
     let (mut step, mut pass) = (0usize, 0usize);
-    while step < job.config.optim.steps {
+    let total_steps = job.config.total_steps(frames.len());
+    while step < total_steps {
         let pass_started = Instant::now();
         let batches = EpochBatches::start(&source, frames.clone(), pass as u64, &loader);
-        let in_pass = batches.len().min(job.config.optim.steps - step);
+        let in_pass = batches.len().min(total_steps - step);
         observer.epoch_started(pass, in_pass);
         let (mut loss_sum, mut samples, mut lr) = (0.0f64, 0usize, 0.0);
         for (i, batch) in batches.take(in_pass).enumerate() {
             let batch = batch.map_err(TrainError::from)?;
-            lr = job.config.learning_rate(step);
-            let tgt = target(&batch, &train_device);
-            let logits = match &frozen_backbone {
-                Some(backbone) => {
-                    let features = backbone.forward(input_tensor(&batch, &infer_device));
-                    model.head_forward(features.to_device(&train_device))
-                }
-                None => model.forward(input_tensor(&batch, &train_device)),
-            };
-            let teacher_probs = job.method.needs_teacher().then(|| {
-                teacher_probabilities(teacher.forward(input_tensor(&batch, &infer_device)))
-                    .to_device(&train_device)
-            });
-            let loss = job.method.loss(
-                logits,
-                &tgt,
-                Some(&weights),
-                teacher_probs,
-                old,
-                job.config.optim.kd_weight,
-            )?;
-            let value: f32 = loss.clone().into_scalar();
+            lr = job.config.learning_rate(step, total_steps);
+            let StepGradients { loss: value, grads } =
+                replicas.gradients(&model, &batch, (job.seed, step as u64), loss.clone())?;
             if !value.is_finite() {
                 return Err(TrainError::Diverged {
                     epoch: pass,
@@ -277,7 +295,6 @@ pub fn finetune(
                 }
                 .into());
             }
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
             model = optim.step(lr, model, grads);
             observer.step(pass, i, value, lr);
             loss_sum += f64::from(value);

@@ -4,14 +4,15 @@
 //! BatchNormalization, LeakyRelu, AveragePool (count_include_pad = 1), DepthToSpace (CRD),
 //! Concat, Add; dropout is the identity at inference.
 
-use burn::module::{Flag, Module, Param};
+use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{AvgPool2d, AvgPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::leaky_relu;
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Tensor};
 
 use super::conv::conv_forward;
+use super::dropout::Dropout2d;
 
 /// Negative slope of every LeakyReLU (PyTorch's default, which SalsaNext uses).
 pub const LEAKY_RELU_SLOPE: f64 = 0.01;
@@ -112,38 +113,6 @@ impl ConvUnit {
             Some(bn) => bn.forward(x),
             None => x,
         }
-    }
-}
-
-/// Channel dropout (PyTorch `Dropout2d`, as SalsaNext uses): zeroes whole channels with
-/// probability `prob` and rescales the rest by `1 / (1 - prob)`. Active only in training
-/// mode on an autodiff device (like burn's `Dropout`); `Module::valid` turns it off.
-#[derive(Module, Debug)]
-pub struct Dropout2d {
-    /// Probability of dropping a channel.
-    pub prob: f64,
-    /// Training flag, cleared by `Module::valid`.
-    pub training: Param<Flag>,
-}
-
-impl Dropout2d {
-    /// A channel dropout with drop probability `prob` (in `[0, 1)`, checked by the config).
-    pub fn new(prob: f64) -> Self {
-        Self {
-            prob,
-            training: Param::from_bool(true),
-        }
-    }
-
-    /// Applies the dropout to `[B, C, H, W]`.
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        if self.prob == 0.0 || !self.training.is_enabled() || !x.device().is_autodiff() {
-            return x;
-        }
-        let [b, c, _, _] = x.dims();
-        let keep = 1.0 - self.prob;
-        let mask = Tensor::<4>::random([b, c, 1, 1], Distribution::Bernoulli(keep), &x.device());
-        x * mask.mul_scalar(1.0 / keep)
     }
 }
 
@@ -349,7 +318,7 @@ impl UpBlock {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::TensorData;
+    use burn::tensor::{Distribution, TensorData};
 
     fn device() -> Device {
         Device::flex()

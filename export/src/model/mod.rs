@@ -13,6 +13,7 @@
 pub mod blocks;
 pub mod config;
 pub mod conv;
+pub mod dropout;
 pub mod flops;
 pub mod salsanext;
 

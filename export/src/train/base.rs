@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::momentum::MomentumConfig;
-use burn::optim::{GradientsParams, ModuleOptimizer, SgdConfig};
+use burn::optim::{ModuleOptimizer, SgdConfig};
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
@@ -24,8 +24,9 @@ use super::checkpoint::{CheckpointError, RunDir, load_model, load_optimizer, wri
 use super::config::TrainConfig;
 use super::device::{inference_device, training_device};
 use super::predict::BurnClassifier;
+use super::replicas::{ReplicaError, Replicas, StepGradients};
 use super::tensors::{input_tensor, target};
-use crate::dataset::loader::{EpochBatches, LoaderConfig, SampleSource};
+use crate::dataset::loader::{Batch, EpochBatches, LoaderConfig, SampleSource};
 use crate::dataset::normalization::{NormalizationError, channel_statistics};
 use crate::dataset::sample::SampleError;
 use crate::eval::metrics::{ConfusionMatrix, Scores};
@@ -61,6 +62,9 @@ pub enum TrainError {
     /// Evaluation failed.
     #[error(transparent)]
     Eval(#[from] EvalError),
+    /// A data-parallel step failed.
+    #[error(transparent)]
+    Replica(#[from] ReplicaError),
     /// The config does not fit the data or the sensor.
     #[error("{0}")]
     Mismatch(String),
@@ -310,6 +314,14 @@ pub fn train_base(
     };
     let frames: Arc<[Frame]> = train_frames.iter().map(|f| (*f).clone()).collect();
     let weights = Tensor::<1>::from_floats(stats.class_weights.as_slice(), &device);
+    let replicas = Replicas::new(config.optim.replicas)?;
+    let loss = {
+        let device = device.clone();
+        move |model: &SegmentationModel, part: &Batch| -> Result<Tensor<1>, TrainError> {
+            let logits = model.forward(input_tensor(part, &device));
+            Ok(base_loss(logits, &target(part, &device), Some(&weights))?)
+        }
+    };
     let knn = knn_refiner(config.eval.knn)?;
     let evaluator = prepared.evaluator(&table, knn.as_ref());
     let mut epochs_run = 0;
@@ -322,10 +334,8 @@ pub fn train_base(
         for (i, batch) in batches.enumerate() {
             let batch = batch?;
             lr = config.learning_rate(epoch, steps);
-            let input = input_tensor(&batch, &device);
-            let tgt = target(&batch, &device);
-            let loss = base_loss(model.forward(input), &tgt, Some(&weights))?;
-            let value: f32 = loss.clone().into_scalar();
+            let StepGradients { loss: value, grads } =
+                replicas.gradients(&model, &batch, (config.seed, steps as u64), loss.clone())?;
             if !value.is_finite() {
                 return Err(TrainError::Diverged {
                     epoch,
@@ -333,7 +343,6 @@ pub fn train_base(
                     loss: value,
                 });
             }
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
             model = optim.step(lr, model, grads);
             steps += 1;
             samples += batch.size;

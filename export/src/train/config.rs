@@ -138,6 +138,30 @@ pub struct OptimConfig {
     pub batch_size: usize,
     /// Passes over the training frames.
     pub epochs: usize,
+    /// Threads that share each step, each computing the gradients of its part of the batch
+    /// on a fork of the model (see [`Replicas`](super::replicas::Replicas)); at most
+    /// `batch_size`. Runs written before this key existed read as 1.
+    #[serde(default = "one_replica")]
+    pub replicas: usize,
+}
+
+/// The value of an absent `optim.replicas`: one thread, as before the key existed.
+pub(crate) fn one_replica() -> usize {
+    1
+}
+
+/// `optim.replicas` must not exceed `optim.batch_size`: every replica computes one part of
+/// the batch, of at least one sample (its being at least 1 is a count check).
+pub(crate) fn check_replicas(replicas: usize, batch_size: usize) -> Result<(), InvalidValue> {
+    if replicas > batch_size {
+        return Err(InvalidValue::new(
+            "optim.replicas",
+            format!(
+                "{replicas} exceeds optim.batch_size {batch_size}: every replica needs a sample of the batch"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Background loading of batches.
@@ -221,13 +245,14 @@ impl TrainConfig {
         check_counts(&[
             ("optim.batch_size", o.batch_size),
             ("optim.epochs", o.epochs),
+            ("optim.replicas", o.replicas),
             ("data.crop_width", self.data.crop_width),
             ("data.stats_stride", self.data.stats_stride),
             ("loader.workers", self.loader.workers),
             ("loader.prefetch", self.loader.prefetch),
             ("eval.frame_stride", self.eval.frame_stride),
         ])?;
-        Ok(())
+        check_replicas(o.replicas, o.batch_size)
     }
 
     /// The learning rate of step `step` (0-based) in epoch `epoch` (0-based): linear warm-up
@@ -240,5 +265,27 @@ impl TrainConfig {
         } else {
             decayed
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn replicas_default_to_one_and_may_not_exceed_the_batch() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/train/base.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let config: TrainConfig = toml::from_str(&text).unwrap();
+        config.validate().unwrap();
+        assert!(config.optim.replicas <= config.optim.batch_size);
+        let older: TrainConfig = toml::from_str(&text.replace("replicas = 2", "")).unwrap();
+        assert_eq!(older.optim.replicas, 1);
+        let mut bad = config;
+        bad.optim.replicas = bad.optim.batch_size + 1;
+        let err = bad.validate().unwrap_err();
+        assert_eq!(err.key, "optim.replicas");
+        bad.optim.replicas = 0;
+        assert_eq!(bad.validate().unwrap_err().key, "optim.replicas");
     }
 }

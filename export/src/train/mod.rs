@@ -7,4 +7,5 @@ pub mod config;
 pub mod device;
 pub mod evaluate;
 pub mod predict;
+pub mod replicas;
 pub mod tensors;

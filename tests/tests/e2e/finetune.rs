@@ -51,6 +51,7 @@ fn every_method_adapts_and_only_the_frozen_backbones_stay_the_base_models() {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut schedule = FewShotConfig::load(&repo.join("configs/train/fewshot.toml")).unwrap();
     schedule.optim.steps = 2;
+    schedule.optim.passes = 0;
     schedule.optim.lr = 0.05;
     schedule.crop_width = 128;
     schedule.min_points = 1;

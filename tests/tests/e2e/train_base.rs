@@ -83,6 +83,7 @@ lr_decay = 0.95
 warmup_steps = 0
 batch_size = 2
 epochs = {epochs}
+replicas = 2
 [augment]
 flip_probability = 0.0
 translate_probability = 0.0
