@@ -97,22 +97,25 @@ impl ModelConfig {
         }
     }
 
-    /// The default: SalsaNext's topology at about 1/130 of its cost (0.94 GFLOP at 64 x 2048
-    /// with a 20-class head; 58 ms for backbone + head in tract on one core of the 2-core
-    /// development machine). The stem's patchify convolution takes 4 columns at a time (HDL-64
-    /// scans are 4x wider than a KITTI camera image and neighbouring columns are nearly
-    /// redundant), which measured faster than halving the widths at stride 2: tract's cost here
-    /// is per pixel more than per multiply-add. A full-resolution tail that sees the raw input
-    /// again restores per-column detail for the 16-channel features.
+    /// The default: SalsaNext's topology at about 1/85 of its cost (1.49 GFLOP and 0.92 M
+    /// parameters at 64 x 2048 with a 20-class head; 57-60 ms median for backbone + head in
+    /// tract on one core of the 2-core development machine). The stem's patchify convolution
+    /// takes 8 columns at a time (HDL-64 scans are 4x wider than a KITTI camera image and
+    /// neighbouring columns are nearly redundant), so the network below it runs at 64 x 256
+    /// and can be twice as wide as at stride 4 for the same time: tract's cost here goes with
+    /// pixels more than with multiply-adds. The stride-4 preset this replaced, at half these
+    /// widths (0.23 M parameters), timed the same and trained to 41.4 mIoU_b, this one to
+    /// 46.1. A full-resolution tail that sees the raw input again restores per-column detail
+    /// for the 12-channel features.
     pub fn small() -> Self {
         Self {
             in_channels: 5,
-            context_width: 8,
-            context_blocks: 2,
-            encoder_widths: vec![8, 16, 32, 48, 64],
-            decoder_widths: vec![32, 16, 12, 8],
-            stem_stride: [1, 4],
-            tail_width: 16,
+            context_width: 16,
+            context_blocks: 1,
+            encoder_widths: vec![16, 32, 64, 96, 128],
+            decoder_widths: vec![64, 32, 16, 16],
+            stem_stride: [1, 8],
+            tail_width: 12,
             dropout: 0.2,
         }
     }
@@ -278,8 +281,8 @@ mod tests {
         assert_eq!(paper.feature_channels(), 32);
         let small = ModelConfig::small();
         small.validate().unwrap();
-        assert_eq!(small.downsampling(), [16, 64]);
-        assert_eq!(small.feature_channels(), 16);
+        assert_eq!(small.downsampling(), [16, 128]);
+        assert_eq!(small.feature_channels(), 12);
         assert!(small.check_input(64, 2048).is_ok());
         assert!(small.check_input(64, 2040).is_err());
         assert_eq!(ModelConfig::preset("default").unwrap(), small);
