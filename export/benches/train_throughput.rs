@@ -14,13 +14,11 @@ use std::time::Instant;
 
 use burn::tensor::Tensor;
 use lidarseg_export::dataset::loader::Batch;
-use lidarseg_export::loss::base_loss;
 use lidarseg_export::model::SegmentationModel;
-use lidarseg_export::train::base::optimizer;
+use lidarseg_export::train::base::{optimizer, part_loss};
 use lidarseg_export::train::config::TrainConfig;
 use lidarseg_export::train::device::training_device;
 use lidarseg_export::train::replicas::Replicas;
-use lidarseg_export::train::tensors::{input_tensor, target};
 use lidarseg_runtime::class_table::IGNORE_TARGET;
 use lidarseg_runtime::projection::CHANNELS;
 use lidarseg_runtime::sensor::SensorConfig;
@@ -71,13 +69,7 @@ fn main() -> Result<(), BenchError> {
     let mut optim = optimizer(&config);
     let replicas = Replicas::new(config.optim.replicas)?;
     let weights = Tensor::<1>::ones([CLASSES], &device);
-    let loss = {
-        let device = device.clone();
-        move |model: &SegmentationModel, part: &Batch| -> Result<Tensor<1>, BenchError> {
-            let logits = model.forward(input_tensor(part, &device));
-            Ok(base_loss(logits, &target(part, &device), Some(&weights))?)
-        }
-    };
+    let loss = part_loss::<BenchError>(device.clone(), weights);
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let batches: Vec<Batch> = (0..4)
         .map(|_| Batch {

@@ -250,7 +250,7 @@ pub fn finetune(
     let loss = {
         let (train_device, infer_device) = (training_device(), inference_device());
         let (method, kd_weight) = (job.method, job.config.optim.kd_weight);
-        let teacher = method.needs_teacher().then(|| teacher.clone());
+        let teacher = method.needs_teacher().then_some(teacher);
         move |model: &SegmentationModel, part: &Batch| -> Result<Tensor<1>, FineTuneError> {
             let logits = match &frozen_backbone {
                 Some(backbone) => {

@@ -9,7 +9,7 @@ use std::time::Instant;
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::momentum::MomentumConfig;
 use burn::optim::{ModuleOptimizer, SgdConfig};
-use burn::tensor::Tensor;
+use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use lidarseg_runtime::class_table::{ClassTable, TargetPolicy};
@@ -191,6 +191,19 @@ pub fn prepare(config: &TrainConfig, data: &Path) -> Result<Prepared, TrainError
     })
 }
 
+/// The base stage's loss of one part of a batch on `device` (weighted CE + Lovasz-softmax,
+/// class weights `weights`), in the form [`Replicas::gradients`] takes: the trainer and the
+/// throughput bench step through it alike.
+pub fn part_loss<E: From<LossError>>(
+    device: Device,
+    weights: Tensor<1>,
+) -> impl Fn(&SegmentationModel, &Batch) -> Result<Tensor<1>, E> + Clone + Send + 'static {
+    move |model, part| {
+        let logits = model.forward(input_tensor(part, &device));
+        Ok(base_loss(logits, &target(part, &device), Some(&weights))?)
+    }
+}
+
 /// The SGD optimiser of `config`.
 pub fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
     sgd(config.optim.momentum, config.optim.weight_decay)
@@ -315,13 +328,7 @@ pub fn train_base(
     let frames: Arc<[Frame]> = train_frames.iter().map(|f| (*f).clone()).collect();
     let weights = Tensor::<1>::from_floats(stats.class_weights.as_slice(), &device);
     let replicas = Replicas::new(config.optim.replicas)?;
-    let loss = {
-        let device = device.clone();
-        move |model: &SegmentationModel, part: &Batch| -> Result<Tensor<1>, TrainError> {
-            let logits = model.forward(input_tensor(part, &device));
-            Ok(base_loss(logits, &target(part, &device), Some(&weights))?)
-        }
-    };
+    let loss = part_loss::<TrainError>(device.clone(), weights);
     let knn = knn_refiner(config.eval.knn)?;
     let evaluator = prepared.evaluator(&table, knn.as_ref());
     let mut epochs_run = 0;

@@ -111,6 +111,11 @@ impl Replicas {
     /// `loss(model, part)` gives the mean loss of one part. Before each part's forward pass
     /// the dropout masks of its thread restart at the key (`seed`, `step`, part index), so a
     /// step draws the same masks however its parts were scheduled.
+    ///
+    /// With more than one replica, every trainable parameter of `model` must take part in
+    /// `loss`: a fork's unused trainable parameter is an autodiff leaf that no backward pass
+    /// frees, and one per step accumulates until the run slows down. Parameters a method
+    /// does not train belong out of autodiff (`Module::no_grad`).
     pub fn gradients<E, F>(
         &self,
         model: &SegmentationModel,
@@ -141,12 +146,11 @@ impl Replicas {
             let replica = fork(model);
             let loss = loss.clone();
             let job: Job = Box::new(move || {
-                let share = part.size as f64 / total;
                 // The step waits on `answer`; when it has gone, nobody needs the result.
                 let _ = reply.send(part_gradients(
                     &replica,
                     &part,
-                    share,
+                    total,
                     (seed, step, index),
                     &loss,
                 ));
@@ -164,8 +168,7 @@ impl Replicas {
         let mut value = 0.0f32;
         if let Some((index, part)) = first {
             let replica = fork(model);
-            let share = part.size as f64 / total;
-            let (v, grads) = part_gradients(&replica, &part, share, (seed, step, index), &loss)?;
+            let (v, grads) = part_gradients(&replica, &part, total, (seed, step, index), &loss)?;
             value += v;
             sum.accumulate(model, grads);
         }
@@ -183,11 +186,12 @@ impl Replicas {
     }
 }
 
-/// Forward and backward of one part on `replica`, its loss scaled by `share`.
+/// Forward and backward of one part on `replica`, its loss scaled by its share of the
+/// batch's `total` samples.
 fn part_gradients<E, F>(
     replica: &SegmentationModel,
     part: &Batch,
-    share: f64,
+    total: f64,
     (seed, step, index): (u64, u64, usize),
     loss: &F,
 ) -> Result<(f32, GradientsParams), E>
@@ -195,7 +199,7 @@ where
     F: Fn(&SegmentationModel, &Batch) -> Result<Tensor<1>, E>,
 {
     restart_masks(seed, step, index as u64);
-    let weighted = loss(replica, part)?.mul_scalar(share);
+    let weighted = loss(replica, part)?.mul_scalar(part.size as f64 / total);
     let value: f32 = weighted.clone().into_scalar();
     let grads = GradientsParams::from_grads(weighted.backward(), replica);
     Ok((value, grads))
