@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use lidarseg_export::synth::{self, SynthConfig};
+use lidarseg_runtime::classes::{DatasetClasses, SplitName};
 use lidarseg_runtime::sensor::SensorConfig;
 
 /// Arguments of `synth`.
@@ -17,9 +18,13 @@ pub struct SynthArgs {
     /// Sequences to generate: `00-10`, `8`, `0,3,8-10`.
     #[arg(long, default_value = "00-10")]
     sequences: String,
-    /// Frames per sequence.
-    #[arg(long, default_value_t = synth::DEFAULT_FRAMES)]
-    frames: u32,
+    /// Frames per sequence [default: 200, and 600 for the validation sequences].
+    #[arg(long)]
+    frames: Option<u32>,
+    /// Frames of each validation sequence (the classes file's valid split) [default: --frames
+    /// if given, else 600]: one short drive holds too few trucks and buses to measure them.
+    #[arg(long)]
+    valid_frames: Option<u32>,
     /// Dataset seed: the same arguments give byte-identical files.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -29,7 +34,7 @@ pub struct SynthArgs {
     /// The simulated sensor.
     #[arg(long, default_value = "configs/sensors/hdl64.toml")]
     sensor: PathBuf,
-    /// Dataset classes (for the preview colours).
+    /// Dataset classes (the validation split and the preview colours).
     #[arg(long, default_value = "configs/semantic-kitti.toml")]
     classes: PathBuf,
     /// Replace the generated sequences' directories even if OUT holds other data.
@@ -43,17 +48,22 @@ pub struct SynthArgs {
 /// Runs `synth`.
 pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
     let sensor = SensorConfig::load(&args.sensor)?;
+    let classes = DatasetClasses::load(&args.classes)?;
     let cfg = SynthConfig {
         out: args.out.clone(),
         sequences: synth::parse_sequences(&args.sequences)?,
-        frames: args.frames,
+        frames: args.frames.unwrap_or(synth::DEFAULT_FRAMES),
+        valid: classes.split_sequences(SplitName::Valid).to_vec(),
+        valid_frames: args
+            .valid_frames
+            .or(args.frames)
+            .unwrap_or(synth::DEFAULT_VALID_FRAMES),
         seed: args.seed,
         stride: args.stride,
         sensor,
         force: args.force,
     };
-    let total = cfg.sequences.len() as u64 * u64::from(cfg.frames);
-    let bar = ProgressBar::new(total);
+    let bar = ProgressBar::new(cfg.total_frames());
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} scans {per_sec} eta {eta}")
             .context("progress bar template")?,

@@ -9,8 +9,10 @@
 //! (moving agents), [`raycast`] (the sensor), [`writer`] (files), [`rng`] (seeding).
 //!
 //! Determinism: every random draw comes from a stream keyed by (seed, sequence, item,
-//! purpose), so the files depend only on the arguments, not on thread scheduling, and frame
-//! k of a sequence is the same whatever the number of frames asked for.
+//! purpose), so the files depend only on the arguments, not on thread scheduling. A
+//! sequence's frame count is part of its world (the route is as long as the drive needs and
+//! the traffic is spread over its duration), so the same sequence with another frame count
+//! is another drive.
 
 pub mod geometry;
 pub mod labels;
@@ -41,10 +43,20 @@ use self::streets::StreetGrid;
 use self::traffic::Agent;
 use self::trajectory::{EgoState, Route, SpeedProfile};
 
-/// Frames per sequence by default: 11 sequences of 200 give 2000 training scans (10
-/// sequences) and 200 validation scans (sequence 08), enough for base training within the
-/// CPU budget and for 100-shot sampling of every novel class.
+/// Frames per sequence by default: 10 training sequences of 200 give 2000 training scans,
+/// enough for base training within the CPU budget and for 100-shot sampling of every novel
+/// class.
 pub const DEFAULT_FRAMES: u32 = 200;
+
+/// Frames of a validation sequence by default.
+///
+/// One drive of 200 frames meets only a handful of trucks, buses and parked motorcycles, so
+/// its share of those classes is luck: sequence 08 at 200 frames held 0.016% truck points
+/// against 0.80% in the training split, 3950 points in all, and its truck IoU measured a
+/// few distant instances. At 600 frames it holds 0.76% truck, 1.2% other-vehicle and 0.14%
+/// motorcycle (training: 0.80%, 0.52%, 0.027%). Real SemanticKITTI's sequence 08 is 4071 of
+/// its 23201 labelled scans, 18%; 600 of 2600 is 23%.
+pub const DEFAULT_VALID_FRAMES: u32 = 600;
 
 /// Sensor revolutions between two written frames by default: at 10 Hz frames are 0.3 s and
 /// a few metres apart, so 200 frames cover more street than 20 s of consecutive scans.
@@ -153,8 +165,13 @@ pub struct SynthConfig {
     pub out: PathBuf,
     /// Sequences to generate.
     pub sequences: Vec<u32>,
-    /// Frames per sequence.
+    /// Frames per sequence, except those in `valid`.
     pub frames: u32,
+    /// Sequences that get `valid_frames` frames instead of `frames` (the validation split,
+    /// which needs enough rare-class instances to measure them).
+    pub valid: Vec<u32>,
+    /// Frames of each sequence in `valid`.
+    pub valid_frames: u32,
     /// Dataset seed.
     pub seed: u64,
     /// Sensor revolutions between written frames.
@@ -171,19 +188,41 @@ impl SynthConfig {
         f64::from(self.stride) / f64::from(self.sensor.rate_hz)
     }
 
+    /// Frames of `sequence`.
+    pub fn frames_of(&self, sequence: u32) -> u32 {
+        if self.valid.contains(&sequence) {
+            self.valid_frames
+        } else {
+            self.frames
+        }
+    }
+
+    /// Scans a run writes.
+    pub fn total_frames(&self) -> u64 {
+        self.sequences
+            .iter()
+            .map(|&s| u64::from(self.frames_of(s)))
+            .sum()
+    }
+
     /// The marker text recording these arguments.
     pub fn marker_text(&self) -> String {
-        let seqs: Vec<String> = self.sequences.iter().map(|s| format!("{s:02}")).collect();
+        let list = |seqs: &[u32]| {
+            let names: Vec<String> = seqs.iter().map(|s| format!("{s:02}")).collect();
+            names.join(", ")
+        };
         format!(
             "# written by lidarseg-export synth; regenerating with the same arguments is allowed\n\
-             generator = \"lidarseg-export synth {}\"\nseed = {}\nframes = {}\nstride = {}\n\
-             sensor = \"{}\"\nsequences = [{}]\n",
+             generator = \"lidarseg-export synth {}\"\nseed = {}\nframes = {}\n\
+             valid = [{}]\nvalid_frames = {}\nstride = {}\nsensor = \"{}\"\nsequences = [{}]\n",
             env!("CARGO_PKG_VERSION"),
             self.seed,
             self.frames,
+            list(&self.valid),
+            self.valid_frames,
             self.stride,
             self.sensor.name,
-            seqs.join(", ")
+            list(&self.sequences)
         )
     }
 
@@ -191,6 +230,13 @@ impl SynthConfig {
         if self.frames == 0 {
             return Err(SynthError::BadSetting {
                 name: "frames",
+                value: "0".into(),
+                reason: "must be at least 1",
+            });
+        }
+        if self.valid_frames == 0 && self.sequences.iter().any(|s| self.valid.contains(s)) {
+            return Err(SynthError::BadSetting {
+                name: "valid-frames",
                 value: "0".into(),
                 reason: "must be at least 1",
             });
@@ -375,13 +421,13 @@ pub fn generate(
     let scenes: Vec<SequenceScene> = cfg
         .sequences
         .par_iter()
-        .map(|&s| SequenceScene::build(cfg.seed, s, cfg.frames, dt, &model))
+        .map(|&s| SequenceScene::build(cfg.seed, s, cfg.frames_of(s), dt, &model))
         .collect();
     for sc in &scenes {
         writer::write_sequence_files(&sequence_dir(&cfg.out, sc.sequence), &sc.egos)?;
     }
     let jobs: Vec<(usize, u32)> = (0..scenes.len())
-        .flat_map(|i| (0..cfg.frames).map(move |f| (i, f)))
+        .flat_map(|i| (0..cfg.frames_of(scenes[i].sequence)).map(move |f| (i, f)))
         .collect();
     let max = cfg.sensor.max_points;
     let points: u64 = jobs

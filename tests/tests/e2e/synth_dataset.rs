@@ -34,6 +34,8 @@ fn mini(out: &Path, seed: u64) -> SynthConfig {
         out: out.to_path_buf(),
         sequences: synth::parse_sequences("0,8").unwrap(),
         frames: 3,
+        valid: vec![8],
+        valid_frames: 4,
         seed,
         stride: synth::DEFAULT_STRIDE,
         sensor: small_sensor(),
@@ -65,7 +67,8 @@ fn mini_dataset_reads_back_with_known_labels() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = mini(dir.path(), 7);
     let summary = synth::generate(&cfg, &|| {}).unwrap();
-    assert_eq!(summary.scans, 6);
+    // Sequence 00 has `frames`, the validation sequence 08 `valid_frames`.
+    assert_eq!(summary.scans, 3 + 4);
     let classes = classes();
     let map = classes.label_map();
     let ds = Dataset::open(dir.path()).unwrap();
@@ -78,10 +81,11 @@ fn mini_dataset_reads_back_with_known_labels() {
     let mut total = 0u64;
     let mut instances = 0usize;
     for seq in ds.sequences() {
-        assert_eq!(seq.frames.len(), 3);
+        let frames = cfg.frames_of(seq.id) as usize;
+        assert_eq!(seq.frames.len(), frames);
         for name in ["poses.txt", "times.txt"] {
             let text = std::fs::read_to_string(seq.dir.join(name)).unwrap();
-            assert_eq!(text.lines().count(), 3, "{name}");
+            assert_eq!(text.lines().count(), frames, "{name}");
         }
         let poses = std::fs::read_to_string(seq.dir.join("poses.txt")).unwrap();
         assert!(poses.lines().all(|l| l.split_whitespace().count() == 12));
@@ -121,7 +125,7 @@ fn mini_dataset_reads_back_with_known_labels() {
     let s = stats::compute(&ds, &classes).unwrap();
     let train = s.split(SplitName::Train).unwrap();
     let valid = s.split(SplitName::Valid).unwrap();
-    assert_eq!((train.scans, valid.scans), (3, 3));
+    assert_eq!((train.scans, valid.scans), (3, 4));
     assert_eq!(train.unknown + valid.unknown, 0);
     // Road (train id 9) is everywhere.
     assert_eq!(train.classes[9].scans, 3);
@@ -150,7 +154,7 @@ fn same_seed_same_bytes_other_seed_other_bytes() {
     );
     let mut cfg = mini(a.path(), 3);
     cfg.sequences = vec![8];
-    cfg.frames = 2;
+    cfg.valid_frames = 2;
     synth::generate(&cfg, &|| {}).unwrap();
     synth::generate(
         &SynthConfig {
@@ -224,6 +228,25 @@ fn default_dataset_has_every_class_in_train_and_valid() {
         }
     }
     let train = s.split(SplitName::Train).unwrap();
+    let valid = s.split(SplitName::Valid).unwrap();
+    // The validation sequence measures every class: enough points, and not a small fraction
+    // of the class's training share (one short drive can miss the trucks and the buses).
+    for id in 1..classes.num_train() {
+        let share = |st: &stats::SplitStats| st.classes[id].points as f64 / st.points as f64;
+        let (t, v) = (share(train), share(valid));
+        let name = classes.name(id as u8);
+        assert!(
+            valid.classes[id].points >= 50_000,
+            "valid: only {} {name} points",
+            valid.classes[id].points
+        );
+        assert!(
+            v >= t / 4.0,
+            "valid holds {:.3}% {name}, training {:.3}%",
+            100.0 * v,
+            100.0 * t
+        );
+    }
     for id in classes.novel_ids() {
         let n = train.classes[usize::from(id)].scans;
         assert!(n >= 150, "{} in only {n} training scans", classes.name(id));

@@ -47,6 +47,8 @@ pub(super) fn tiny_dataset(dir: &Path, frames: u32, seed: u64) -> (PathBuf, Path
         out: data.clone(),
         sequences: vec![0, 8],
         frames,
+        valid: Vec::new(),
+        valid_frames: 0,
         seed,
         stride: 5,
         sensor: SensorConfig::load(&sensor_path).unwrap(),
