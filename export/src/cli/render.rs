@@ -32,17 +32,16 @@ pub struct RenderArgs {
     classes: PathBuf,
 }
 
-/// Draws frame `frame` of sequence `sequence` under `data` into `png`.
+/// Draws frame `frame` of sequence `sequence` under `data`, taken with `sensor`, into `png`
+/// in the colours of `classes`.
 pub fn render_frame(
     data: &Path,
     sequence: u32,
     frame: u32,
-    sensor: &Path,
-    classes: &Path,
+    sensor: &SensorConfig,
+    classes: &DatasetClasses,
     png: &Path,
 ) -> anyhow::Result<()> {
-    let sensor = SensorConfig::load(sensor)?;
-    let classes = DatasetClasses::load(classes)?;
     let dir = sequence_dir(data, sequence);
     let scan = dir.join("velodyne").join(frame_file(frame, "bin"));
     let labels_path = dir.join("labels").join(frame_file(frame, "label"));
@@ -54,14 +53,8 @@ pub fn render_frame(
         &mut points,
         &mut labels,
     )?;
-    let img = render_scan(
-        &sensor,
-        &classes,
-        &points,
-        &labels,
-        &RenderOptions::default(),
-    )
-    .with_context(|| format!("rendering {}", scan.display()))?;
+    let img = render_scan(sensor, classes, &points, &labels, &RenderOptions::default())
+        .with_context(|| format!("rendering {}", scan.display()))?;
     img.write_png(png)?;
     Ok(())
 }
@@ -72,8 +65,8 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
         &args.data,
         args.sequence,
         args.frame,
-        &args.sensor,
-        &args.classes,
+        &SensorConfig::load(&args.sensor)?,
+        &DatasetClasses::load(&args.classes)?,
         &args.out,
     )?;
     log::info!("wrote {}", args.out.display());

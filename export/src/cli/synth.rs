@@ -88,7 +88,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
     );
     if let Some(png) = &args.preview {
         let seq = cfg.sequences[0];
-        super::render::render_frame(&cfg.out, seq, 0, &args.sensor, &args.classes, png)?;
+        super::render::render_frame(&cfg.out, seq, 0, &cfg.sensor, &classes, png)?;
         log::info!("preview of sequence {seq:02} frame 0: {}", png.display());
     }
     Ok(())

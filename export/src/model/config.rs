@@ -105,7 +105,8 @@ impl ModelConfig {
     /// and can be twice as wide as at stride 4 for the same time: tract's cost here goes with
     /// pixels more than with multiply-adds. The stride-4 preset this replaced, at half these
     /// widths (0.23 M parameters), timed the same and trained to 41.4 mIoU_b, this one to
-    /// 46.1. A full-resolution tail that sees the raw input again restores per-column detail
+    /// 46.1 (both 20 epochs, on the 200-scan validation sequence of the time; 53.9 after 40
+    /// epochs on the 600-scan one). A full-resolution tail that sees the raw input again restores per-column detail
     /// for the 12-channel features.
     pub fn small() -> Self {
         Self {
