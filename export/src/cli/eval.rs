@@ -26,7 +26,7 @@ pub struct EvalArgs {
     /// Where to write the scores as JSON (default: RUN/eval-SPLIT.json).
     #[arg(long)]
     json: Option<PathBuf>,
-    /// The dataset classes (names in the table of weak classes).
+    /// The dataset classes (names in the confusion table).
     #[arg(long, default_value = "configs/semantic-kitti.toml")]
     classes: PathBuf,
 }
@@ -42,10 +42,8 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     )
     .with_context(|| format!("evaluating {}", args.checkpoint.display()))?;
     let scores = &evaluation.scores;
-    println!("{}", scores.to_markdown());
     let classes = lidarseg_runtime::classes::DatasetClasses::load(&args.classes)?;
-    print!("{}", evaluation.matrix.weak_classes_markdown(&classes, 0.3));
-    println!("{} points, accuracy {:.1}%", scores.points, scores.accuracy);
+    print!("{}", evaluation.to_markdown(&classes));
     let json = args
         .json
         .clone()

@@ -35,11 +35,12 @@ use crate::loss::fewshot::teacher_probabilities;
 use crate::loss::{LossError, class_weights};
 use crate::model::{ModelError, SegmentationModel};
 use crate::train::base::{
-    EpochRecord, TrainError, TrainObserver, append_metrics, knn_refiner, prepare, present_frames,
-    score, sgd, write_file,
+    EpochRecord, TrainError, TrainObserver, append_metrics, confusion, knn_refiner, prepare,
+    present_frames, sgd,
 };
 use crate::train::checkpoint::{CheckpointError, RunDir, SavedRun, write_toml};
 use crate::train::device::{inference_device, training_device};
+use crate::train::evaluate::RunEvaluation;
 use crate::train::replicas::{ReplicaError, Replicas, StepGradients};
 use crate::train::tensors::{input_tensor, target};
 
@@ -318,7 +319,7 @@ pub fn finetune(
     run.save(&model, &optim, pass, step)?;
     let knn = knn_refiner(job.config.eval.knn)?;
     let evaluator = prepared.evaluator(&table, knn.as_ref());
-    let scores = score(
+    let matrix = confusion(
         &model,
         &source,
         &evaluator,
@@ -326,14 +327,10 @@ pub fn finetune(
         job.config.eval.frame_stride,
         observer,
     )?;
-    let json = serde_json::to_string_pretty(&scores).map_err(|e| CheckpointError::File {
-        path: run.path("eval.json"),
-        reason: e.to_string(),
-    })?;
-    write_file(&run.path("eval.md"), scores.to_markdown().as_bytes())?;
-    write_file(&run.path("eval.json"), json.as_bytes())?;
+    let evaluation = RunEvaluation::new(matrix, &source.classes);
+    evaluation.write_into(run.root(), &source.classes)?;
     Ok(FineTuneSummary {
-        scores,
+        scores: evaluation.scores,
         shots,
         train_seconds,
     })

@@ -23,6 +23,7 @@ use lidarseg_runtime::sensor::SensorConfig;
 use super::checkpoint::{CheckpointError, RunDir, load_model, load_optimizer, write_toml};
 use super::config::TrainConfig;
 use super::device::{inference_device, training_device};
+use super::evaluate::RunEvaluation;
 use super::predict::BurnClassifier;
 use super::replicas::{ReplicaError, Replicas, StepGradients};
 use super::tensors::{input_tensor, target};
@@ -387,16 +388,12 @@ pub fn train_base(
         observer.epoch_finished(&record);
         epochs_run += 1;
     }
-    let scores = score(&model, &source, &evaluator, &valid_frames, 1, observer)?;
-    let json = serde_json::to_string_pretty(&scores).map_err(|e| CheckpointError::File {
-        path: run.path("eval.json"),
-        reason: e.to_string(),
-    })?;
-    write_file(&run.path("eval.json"), json.as_bytes())?;
-    write_file(&run.path("eval.md"), scores.to_markdown().as_bytes())?;
+    let matrix = confusion(&model, &source, &evaluator, &valid_frames, 1, observer)?;
+    let evaluation = RunEvaluation::new(matrix, &source.classes);
+    evaluation.write_into(run.root(), &source.classes)?;
     Ok(TrainSummary {
         run: out.to_path_buf(),
-        scores,
+        scores: evaluation.scores,
         epochs_run,
     })
 }

@@ -3,11 +3,13 @@
 
 use std::path::Path;
 
-use lidarseg_runtime::classes::SplitName;
+use lidarseg_runtime::classes::{DatasetClasses, SplitName};
 use lidarseg_runtime::dataset::Frame;
 
-use super::base::{TrainError, TrainObserver, confusion, knn_refiner, prepare, present_frames};
-use super::checkpoint::SavedRun;
+use super::base::{
+    TrainError, TrainObserver, confusion, knn_refiner, prepare, present_frames, write_file,
+};
+use super::checkpoint::{CheckpointError, SavedRun};
 use super::device::inference_device;
 use crate::eval::metrics::{ConfusionMatrix, Scores};
 
@@ -18,6 +20,43 @@ pub struct RunEvaluation {
     pub scores: Scores,
     /// Point-wise confusion (where each class's points went).
     pub matrix: ConfusionMatrix,
+}
+
+impl RunEvaluation {
+    /// The scores of `matrix` over the classes of `classes`.
+    pub fn new(matrix: ConfusionMatrix, classes: &DatasetClasses) -> Self {
+        Self {
+            scores: Scores::of(&matrix, classes),
+            matrix,
+        }
+    }
+
+    /// The report a person reads after a run: the score table, then for every class where
+    /// its points went and where its predictions came from (the confusion that explains a
+    /// low IoU), then the point count and accuracy.
+    pub fn to_markdown(&self, classes: &DatasetClasses) -> String {
+        format!(
+            "{}\n\n{}\n{} points, accuracy {:.1}%\n",
+            self.scores.to_markdown().trim_end(),
+            self.matrix.weak_classes_markdown(classes, f64::INFINITY),
+            self.scores.points,
+            self.scores.accuracy
+        )
+    }
+
+    /// Writes the scores as `eval.json` (what `reproduce` and the tables read back) and the
+    /// report of [`RunEvaluation::to_markdown`] as `eval.md` into the run directory `dir`,
+    /// each file replaced atomically.
+    pub fn write_into(&self, dir: &Path, classes: &DatasetClasses) -> Result<(), CheckpointError> {
+        let json_path = dir.join("eval.json");
+        let json =
+            serde_json::to_string_pretty(&self.scores).map_err(|e| CheckpointError::File {
+                path: json_path.clone(),
+                reason: e.to_string(),
+            })?;
+        write_file(&dir.join("eval.md"), self.to_markdown(classes).as_bytes())?;
+        write_file(&json_path, json.as_bytes())
+    }
 }
 
 /// Scores the latest checkpoint of the run at `run` on `split` of the dataset at `data`.
@@ -36,8 +75,49 @@ pub fn evaluate_run(
     let policy = saved.config.data.novel_as.policy();
     let source = prepared.source(saved.stats.normalization, &saved.classes, policy);
     let matrix = confusion(&saved.model, &source, &evaluator, &frames, 1, observer)?;
-    Ok(RunEvaluation {
-        scores: Scores::of(&matrix, &prepared.classes),
-        matrix,
-    })
+    Ok(RunEvaluation::new(matrix, &prepared.classes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn classes() -> DatasetClasses {
+        DatasetClasses::load(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../configs/semantic-kitti.toml"),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn the_report_says_where_every_class_went_and_is_written_with_the_scores() {
+        let classes = classes();
+        let mut matrix = ConfusionMatrix::new(20, 0);
+        // truck (4): 3 of its 4 points predicted as car (1); road (9) all right.
+        matrix.add(&[4, 4, 4, 4, 9, 9], &[4, 1, 1, 1, 9, 9]);
+        let evaluation = RunEvaluation::new(matrix, &classes);
+        let report = evaluation.to_markdown(&classes);
+        assert!(
+            report.contains("| truck | 25.0 | car 75.0%, truck 25.0% |"),
+            "{report}"
+        );
+        // A class at 100% IoU is listed too: the file is the full confusion, not a warning.
+        assert!(
+            report.contains("| road | 100.0 | road 100.0% |"),
+            "{report}"
+        );
+        assert!(report.ends_with("6 points, accuracy 50.0%\n"), "{report}");
+
+        let dir = tempfile::tempdir().unwrap();
+        evaluation.write_into(dir.path(), &classes).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join("eval.md")).unwrap(),
+            report
+        );
+        let json: Scores =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("eval.json")).unwrap())
+                .unwrap();
+        assert_eq!(json.points, 6);
+    }
 }
