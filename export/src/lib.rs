@@ -17,3 +17,6 @@ pub mod onnx;
 pub mod stats;
 pub mod synth;
 pub mod train;
+
+#[cfg(test)]
+mod test_support;

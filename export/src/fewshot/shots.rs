@@ -195,13 +195,7 @@ pub fn draw_shots(
 mod tests {
     use super::*;
 
-    fn classes() -> DatasetClasses {
-        DatasetClasses::load(
-            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../configs/semantic-kitti.toml"),
-        )
-        .unwrap()
-    }
+    use crate::test_support::semantic_kitti_classes as classes;
 
     fn containing(n: u32) -> BTreeMap<TrainId, Vec<FrameId>> {
         classes()

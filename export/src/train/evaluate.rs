@@ -82,13 +82,7 @@ pub fn evaluate_run(
 mod tests {
     use super::*;
 
-    fn classes() -> DatasetClasses {
-        DatasetClasses::load(
-            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../configs/semantic-kitti.toml"),
-        )
-        .unwrap()
-    }
+    use crate::test_support::semantic_kitti_classes as classes;
 
     #[test]
     fn the_report_says_where_every_class_went_and_is_written_with_the_scores() {
