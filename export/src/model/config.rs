@@ -97,17 +97,19 @@ impl ModelConfig {
         }
     }
 
-    /// The default: SalsaNext's topology at about 1/85 of its cost (1.49 GFLOP and 0.92 M
-    /// parameters at 64 x 2048 with a 20-class head; 57-60 ms median for backbone + head in
+    /// The default: SalsaNext's topology at about 1/85 of its cost (1.48 GFLOP and 0.92 M
+    /// parameters at 64 x 2048 with a 20-class head; 54-55 ms median for backbone + head in
     /// tract on one core of the 2-core development machine). The stem's patchify convolution
-    /// takes 8 columns at a time (HDL-64 scans are 4x wider than a KITTI camera image and
-    /// neighbouring columns are nearly redundant), so the network below it runs at 64 x 256
-    /// and can be twice as wide as at stride 4 for the same time: tract's cost here goes with
-    /// pixels more than with multiply-adds. The stride-4 preset this replaced, at half these
-    /// widths (0.23 M parameters), timed the same and trained to 41.4 mIoU_b, this one to
-    /// 46.1 (both 20 epochs, on the 200-scan validation sequence of the time; 53.9 after 40
-    /// epochs on the 600-scan one). A full-resolution tail that sees the raw input again restores per-column detail
-    /// for the 12-channel features.
+    /// takes 2 rows x 4 columns at a time, so the network below it runs at 32 x 512: an HDL-64
+    /// scan's columns (0.18 degrees apart) are much denser than its rows (0.44 on average), so a
+    /// pole, a bicycle or a motorcycle keeps twice the columns it kept under the 1 x 8 stem
+    /// this replaced, for the same pixel count and therefore the same tract time (tract's cost
+    /// here goes with pixels more than with multiply-adds). Against that stem, at the same
+    /// widths and the same 40 epochs: mIoU_b 54.5 against 53.9 on the 600-scan validation
+    /// sequence (pole 39.0 against 26.2, trunk and fence up 3-4; the ground classes, which
+    /// live in the rows, down 1-4), and 91 minutes of training against 95. Widening the deep
+    /// stages instead (2.5 M parameters, 67 ms) fitted no faster. A full-resolution tail that
+    /// sees the raw input again restores per-pixel detail for the 12-channel features.
     pub fn small() -> Self {
         Self {
             in_channels: 5,
@@ -115,7 +117,7 @@ impl ModelConfig {
             context_blocks: 1,
             encoder_widths: vec![16, 32, 64, 96, 128],
             decoder_widths: vec![64, 32, 16, 16],
-            stem_stride: [1, 8],
+            stem_stride: [2, 4],
             tail_width: 12,
             dropout: 0.2,
         }
@@ -282,7 +284,7 @@ mod tests {
         assert_eq!(paper.feature_channels(), 32);
         let small = ModelConfig::small();
         small.validate().unwrap();
-        assert_eq!(small.downsampling(), [16, 128]);
+        assert_eq!(small.downsampling(), [32, 64]);
         assert_eq!(small.feature_channels(), 12);
         assert!(small.check_input(64, 2048).is_ok());
         assert!(small.check_input(64, 2040).is_err());

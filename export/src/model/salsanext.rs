@@ -285,7 +285,7 @@ mod tests {
     fn forward_shapes_default_and_tiny() {
         let d = Device::flex();
         for (config, (h, w)) in [
-            (ModelConfig::small(), (16, 128)),
+            (ModelConfig::small(), (32, 128)),
             (ModelConfig::tiny(), (16, 64)),
         ] {
             let model = SegmentationModel::new(&config, 16, &d).unwrap();
