@@ -26,9 +26,6 @@ pub struct EvalArgs {
     /// Where to write the scores as JSON (default: RUN/eval-SPLIT.json).
     #[arg(long)]
     json: Option<PathBuf>,
-    /// The dataset classes (names in the confusion table).
-    #[arg(long, default_value = "configs/semantic-kitti.toml")]
-    classes: PathBuf,
 }
 
 /// Runs `eval`.
@@ -42,8 +39,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     )
     .with_context(|| format!("evaluating {}", args.checkpoint.display()))?;
     let scores = &evaluation.scores;
-    let classes = lidarseg_runtime::classes::DatasetClasses::load(&args.classes)?;
-    print!("{}", evaluation.to_markdown(&classes));
+    print!("{}", evaluation.to_markdown());
     let json = args
         .json
         .clone()

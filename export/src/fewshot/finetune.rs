@@ -328,7 +328,7 @@ pub fn finetune(
         observer,
     )?;
     let evaluation = RunEvaluation::new(matrix, &source.classes);
-    evaluation.write_into(run.root(), &source.classes)?;
+    evaluation.write_into(run.root())?;
     Ok(FineTuneSummary {
         scores: evaluation.scores,
         shots,

@@ -390,7 +390,7 @@ pub fn train_base(
     }
     let matrix = confusion(&model, &source, &evaluator, &valid_frames, 1, observer)?;
     let evaluation = RunEvaluation::new(matrix, &source.classes);
-    evaluation.write_into(run.root(), &source.classes)?;
+    evaluation.write_into(run.root())?;
     Ok(TrainSummary {
         run: out.to_path_buf(),
         scores: evaluation.scores,

@@ -13,13 +13,16 @@ use super::checkpoint::{CheckpointError, SavedRun};
 use super::device::inference_device;
 use crate::eval::metrics::{ConfusionMatrix, Scores};
 
-/// A run's scores on a split, with the confusion matrix they come from.
+/// A run's scores on a split, with the confusion matrix they come from and the classes that
+/// name its rows (the run's own, so the report cannot name another class file's classes).
 #[derive(Debug, Clone)]
 pub struct RunEvaluation {
     /// Per-class IoU and the means.
     pub scores: Scores,
     /// Point-wise confusion (where each class's points went).
     pub matrix: ConfusionMatrix,
+    /// The classes the run was trained and scored on.
+    pub classes: DatasetClasses,
 }
 
 impl RunEvaluation {
@@ -28,17 +31,19 @@ impl RunEvaluation {
         Self {
             scores: Scores::of(&matrix, classes),
             matrix,
+            classes: classes.clone(),
         }
     }
 
     /// The report a person reads after a run: the score table, then for every class where
     /// its points went and where its predictions came from (the confusion that explains a
     /// low IoU), then the point count and accuracy.
-    pub fn to_markdown(&self, classes: &DatasetClasses) -> String {
+    pub fn to_markdown(&self) -> String {
         format!(
             "{}\n\n{}\n{} points, accuracy {:.1}%\n",
             self.scores.to_markdown().trim_end(),
-            self.matrix.weak_classes_markdown(classes, f64::INFINITY),
+            self.matrix
+                .weak_classes_markdown(&self.classes, f64::INFINITY),
             self.scores.points,
             self.scores.accuracy
         )
@@ -47,14 +52,14 @@ impl RunEvaluation {
     /// Writes the scores as `eval.json` (what `reproduce` and the tables read back) and the
     /// report of [`RunEvaluation::to_markdown`] as `eval.md` into the run directory `dir`,
     /// each file replaced atomically.
-    pub fn write_into(&self, dir: &Path, classes: &DatasetClasses) -> Result<(), CheckpointError> {
+    pub fn write_into(&self, dir: &Path) -> Result<(), CheckpointError> {
         let json_path = dir.join("eval.json");
         let json =
             serde_json::to_string_pretty(&self.scores).map_err(|e| CheckpointError::File {
                 path: json_path.clone(),
                 reason: e.to_string(),
             })?;
-        write_file(&dir.join("eval.md"), self.to_markdown(classes).as_bytes())?;
+        write_file(&dir.join("eval.md"), self.to_markdown().as_bytes())?;
         write_file(&json_path, json.as_bytes())
     }
 }
@@ -91,7 +96,7 @@ mod tests {
         // truck (4): 3 of its 4 points predicted as car (1); road (9) all right.
         matrix.add(&[4, 4, 4, 4, 9, 9], &[4, 1, 1, 1, 9, 9]);
         let evaluation = RunEvaluation::new(matrix, &classes);
-        let report = evaluation.to_markdown(&classes);
+        let report = evaluation.to_markdown();
         assert!(
             report.contains("| truck | 25.0 | car 75.0%, truck 25.0% |"),
             "{report}"
@@ -104,7 +109,7 @@ mod tests {
         assert!(report.ends_with("6 points, accuracy 50.0%\n"), "{report}");
 
         let dir = tempfile::tempdir().unwrap();
-        evaluation.write_into(dir.path(), &classes).unwrap();
+        evaluation.write_into(dir.path()).unwrap();
         assert_eq!(
             std::fs::read_to_string(dir.path().join("eval.md")).unwrap(),
             report
