@@ -51,11 +51,11 @@ pub const DEFAULT_FRAMES: u32 = 200;
 /// Frames of a validation sequence by default.
 ///
 /// One drive of 200 frames meets only a handful of trucks, buses and parked motorcycles, so
-/// its share of those classes is luck: sequence 08 at 200 frames held 0.016% truck points
-/// against 0.80% in the training split, 3950 points in all, and its truck IoU measured a
-/// few distant instances. At 600 frames it holds 0.76% truck, 1.2% other-vehicle and 0.14%
-/// motorcycle (training: 0.80%, 0.52%, 0.027%). Real SemanticKITTI's sequence 08 is 4071 of
-/// its 23201 labelled scans, 18%; 600 of 2600 is 23%.
+/// its share of those classes is luck: sequence 08 at 200 frames once held 0.016% truck
+/// points against 0.80% in the training split, 3950 points in all, and its truck IoU
+/// measured a few distant instances. At 600 frames it holds 0.91% truck, 0.36% other-vehicle
+/// and 0.19% motorcycle (training: 0.79%, 0.42%, 0.11%). Real SemanticKITTI's sequence 08 is
+/// 4071 of its 23201 labelled scans, 18%; 600 of 2600 is 23%.
 pub const DEFAULT_VALID_FRAMES: u32 = 600;
 
 /// Sensor revolutions between two written frames by default: at 10 Hz frames are 0.3 s and

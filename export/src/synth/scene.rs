@@ -167,7 +167,9 @@ fn park_vehicles(rng: &mut SynthRng, e: &Edge, inst: &mut Instances, out: &mut V
             u += uniform(rng, 4.0, 7.0);
             continue;
         }
-        match pick(rng, &[0.88, 0.02, 0.025, 0.04, 0.035]) {
+        // Car, truck, other-vehicle, a group of motorcycles, a bicycle: motorcycles are 0.11%
+        // of the training points, above the motorcyclists' 0.06% (see `traffic::vehicle_kind`).
+        match pick(rng, &[0.84, 0.02, 0.025, 0.08, 0.035]) {
             0 => {
                 let at = e.place(u + 2.5, d, 0.0, flip + uniform(rng, -0.04, 0.04));
                 out.push(objects::car(

@@ -74,13 +74,18 @@ pub struct Agent {
     pub shape_key: u64,
 }
 
+/// The kind of a vehicle in the lanes. Motorcyclists share the parked motorcycle's geometry
+/// and are background in base training, so they are kept rarer than parked motorcycles, as in
+/// SemanticKITTI (0.004% against 0.040% of the points): at one in 20 vehicles here they held
+/// 3.6 times the motorcycle points and the base model labelled 89% of motorcycle points as
+/// background.
 fn vehicle_kind(rng: &mut SynthRng) -> AgentKind {
     [
         AgentKind::Car,
         AgentKind::Truck,
         AgentKind::OtherVehicle,
         AgentKind::Motorcyclist,
-    ][pick(rng, &[0.88, 0.04, 0.03, 0.05])]
+    ][pick(rng, &[0.92, 0.04, 0.03, 0.01])]
 }
 
 /// The agents of a sequence whose route is `route` and whose frames span `duration` seconds.
