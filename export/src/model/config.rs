@@ -106,10 +106,11 @@ impl ModelConfig {
     /// this replaced, for the same pixel count and therefore the same tract time (tract's cost
     /// here goes with pixels more than with multiply-adds). Against that stem, at the same
     /// widths and the same 40 epochs: mIoU_b 54.5 against 53.9 on the 600-scan validation
-    /// sequence of the generator before the motorcycle rebalancing (pole 39.0 against 26.2, trunk and fence up 3-4; the ground classes, which
-    /// live in the rows, down 1-4), and 91 minutes of training against 95. Widening the deep
-    /// stages instead (2.5 M parameters, 67 ms) fitted no faster. A full-resolution tail that
-    /// sees the raw input again restores per-pixel detail for the 12-channel features.
+    /// sequence of the generator before the motorcycle rebalancing (pole 39.0 against 26.2,
+    /// trunk and fence up 3-4; the ground classes, which live in the rows, down 1-4), and 91
+    /// minutes of training against 95. Widening the deep stages instead (2.5 M parameters,
+    /// 67 ms) fitted no faster. A full-resolution tail that sees the raw input again restores
+    /// per-pixel detail for the 12-channel features.
     pub fn small() -> Self {
         Self {
             in_channels: 5,

@@ -14,7 +14,7 @@ use super::device::inference_device;
 use crate::eval::metrics::{ConfusionMatrix, Scores};
 
 /// A run's scores on a split, with the confusion matrix they come from and the classes that
-/// name its rows (the run's own, so the report cannot name another class file's classes).
+/// name its rows (those of the class file the run's config names, the ones it was scored on).
 #[derive(Debug, Clone)]
 pub struct RunEvaluation {
     /// Per-class IoU and the means.
