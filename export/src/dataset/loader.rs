@@ -18,6 +18,7 @@ use lidarseg_runtime::projection::Normalization;
 use lidarseg_runtime::sensor::SensorConfig;
 
 use super::augment::AugmentConfig;
+use super::focus::CropFocus;
 use super::sample::{Crop, SampleBuilder, SampleError};
 
 /// Everything needed to make a sample, shared by the worker threads.
@@ -55,6 +56,9 @@ pub struct LoaderConfig {
     pub batch_size: usize,
     /// Width of the random horizontal crop; `None` for the full image.
     pub crop_width: Option<usize>,
+    /// Rare-class crops: how often a crop is centred on a pixel of which channels; `None`
+    /// for uniform crops only.
+    pub focus: Option<CropFocus>,
     /// Augmentations; `None` for none.
     pub augment: Option<AugmentConfig>,
     /// Shuffle the frames each epoch.
@@ -153,7 +157,23 @@ fn make_batch(
             start: rng.random_range(0..width),
             width: c,
         });
-        let sample = builder.build(frame, config.augment.as_ref().map(|a| (a, &mut rng)), crop)?;
+        builder.project_augmented(frame, config.augment.as_ref().map(|a| (a, &mut rng)))?;
+        // The focus draws come after the augmentation's, so runs without a focus keep the
+        // random streams (and the samples) they had before it existed.
+        let crop = crop.map(|crop| {
+            match config
+                .focus
+                .as_ref()
+                .and_then(|f| f.column(builder.targets(), width, &mut rng))
+            {
+                Some(u) => Crop {
+                    start: (u + width - crop.width / 2) % width,
+                    ..crop
+                },
+                None => crop,
+            }
+        });
+        let sample = builder.cut(crop);
         let b = batch.get_or_insert_with(|| Batch {
             inputs: Vec::with_capacity(sample.input.len() * positions.len()),
             targets: Vec::with_capacity(sample.target.len() * positions.len()),

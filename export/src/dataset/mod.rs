@@ -2,6 +2,7 @@
 //! runtime library's projection so training sees exactly what serving will.
 
 pub mod augment;
+pub mod focus;
 pub mod loader;
 pub mod normalization;
 pub mod sample;

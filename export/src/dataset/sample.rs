@@ -147,14 +147,14 @@ impl SampleBuilder {
         Ok(&self.projector)
     }
 
-    /// Makes the sample of `frame`: read, augment (if `augment` is given, with `rng`),
-    /// project, map labels to targets, crop.
-    pub fn build<R: rand::Rng>(
+    /// Reads `frame`, augments it (if `augment` is given, with its random source), maps its
+    /// labels to targets and projects it; [`Self::targets`] and [`Self::cut`] then give its
+    /// target image and its sample.
+    pub fn project_augmented<R: rand::Rng>(
         &mut self,
         frame: &Frame,
         augment: Option<(&AugmentConfig, &mut R)>,
-        crop: Option<Crop>,
-    ) -> Result<Sample, SampleError> {
+    ) -> Result<(), SampleError> {
         self.read(frame)?;
         if let Some((config, rng)) = augment {
             config.apply(rng, &mut self.points, &mut self.train);
@@ -170,10 +170,18 @@ impl SampleBuilder {
             })?;
         self.projector
             .pixel_values(&self.train, IGNORE_TARGET, &mut self.pixel_target);
-        Ok(self.cut(crop))
+        Ok(())
     }
 
-    fn cut(&self, crop: Option<Crop>) -> Sample {
+    /// The target channel of every pixel of the last [`Self::project_augmented`] scan,
+    /// row-major over the whole image.
+    pub fn targets(&self) -> &[u8] {
+        &self.pixel_target
+    }
+
+    /// The sample of the last [`Self::project_augmented`] scan, cut to `crop` (the whole
+    /// image for `None`).
+    pub fn cut(&self, crop: Option<Crop>) -> Sample {
         let image = self.projector.image();
         let (h, w) = (image.height, image.width);
         let crop = crop.unwrap_or(Crop { start: 0, width: w });

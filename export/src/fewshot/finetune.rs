@@ -241,6 +241,7 @@ pub fn finetune(
     let loader = LoaderConfig {
         batch_size: job.config.optim.batch_size,
         crop_width: Some(job.config.crop_width),
+        focus: None,
         augment: Some(job.config.augment),
         shuffle: true,
         seed: job.seed,

@@ -255,6 +255,14 @@ pub fn train_base(
     observer: &mut dyn TrainObserver,
 ) -> Result<TrainSummary, TrainError> {
     let prepared = prepare(config, data)?;
+    let table = ClassTable::base(&prepared.classes);
+    let focus = config
+        .data
+        .focus
+        .as_ref()
+        .map(|f| f.resolve(&table))
+        .transpose()
+        .map_err(|e| TrainError::Mismatch(e.to_string()))?;
     let run = RunDir::create(out)?;
     if run.has_state() && !resume {
         return Err(TrainError::Mismatch(format!(
@@ -262,7 +270,6 @@ pub fn train_base(
             out.display()
         )));
     }
-    let table = ClassTable::base(&prepared.classes);
     let policy = config.data.novel_as.policy();
     let train_frames = present_frames(&prepared, SplitName::Train, data)?;
     let valid_frames = present_frames(&prepared, SplitName::Valid, data)?;
@@ -320,6 +327,7 @@ pub fn train_base(
     let loader = LoaderConfig {
         batch_size: config.optim.batch_size,
         crop_width: Some(config.data.crop_width),
+        focus,
         augment: Some(config.augment),
         shuffle: true,
         seed: config.seed,

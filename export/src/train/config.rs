@@ -10,6 +10,7 @@ use lidarseg_runtime::class_table::TargetPolicy;
 use lidarseg_runtime::config::{ConfigError, InvalidValue, read_toml};
 
 use crate::dataset::augment::AugmentConfig;
+use crate::dataset::focus::FocusConfig;
 use crate::model::ModelConfig;
 
 /// A whole training configuration.
@@ -66,6 +67,9 @@ pub struct DataConfig {
     pub crop_width: usize,
     /// Every how many training frames one is read to compute channel statistics.
     pub stats_stride: usize,
+    /// Rare-class crops (`[data.focus]`); absent: every crop starts at a uniform column.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focus: Option<FocusConfig>,
 }
 
 /// The base stage's treatment of novel-class points.
@@ -236,6 +240,9 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<(), InvalidValue> {
         self.model.resolve()?;
         self.augment.validate()?;
+        if let Some(focus) = &self.data.focus {
+            focus.validate()?;
+        }
         let o = &self.optim;
         check_positive("optim.lr", o.lr)?;
         check_positive("optim.lr_decay", o.lr_decay)?;
@@ -287,5 +294,27 @@ mod tests {
         assert_eq!(err.key, "optim.replicas");
         bad.optim.replicas = 0;
         assert_eq!(bad.validate().unwrap_err().key, "optim.replicas");
+    }
+
+    #[test]
+    fn focus_is_optional_and_validated() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/train/base.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let config: TrainConfig = toml::from_str(&text).unwrap();
+        assert_eq!(config.data.focus, None);
+        let focused = text.replace(
+            "stats_stride = 10\n",
+            "stats_stride = 10\n[data.focus]\nclasses = [\"truck\", \"pole\"]\nprobability = 0.25\n",
+        );
+        let config: TrainConfig = toml::from_str(&focused).unwrap();
+        config.validate().unwrap();
+        let focus = config.data.focus.as_ref().unwrap();
+        assert_eq!(focus.classes, ["truck", "pole"]);
+        let written = toml::to_string(&config).unwrap();
+        assert_eq!(toml::from_str::<TrainConfig>(&written).unwrap(), config);
+        let bad: TrainConfig =
+            toml::from_str(&focused.replace("\nprobability = 0.25", "\nprobability = 2.0"))
+                .unwrap();
+        assert_eq!(bad.validate().unwrap_err().key, "data.focus.probability");
     }
 }

@@ -3,6 +3,7 @@
 
 mod bundle;
 mod finetune;
+mod focused_crops;
 mod live_swap;
 mod segmenter;
 mod synth_dataset;
