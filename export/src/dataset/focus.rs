@@ -55,22 +55,17 @@ impl FocusConfig {
     /// The target channels of the named classes in `table`; every name must be a base
     /// channel of it.
     pub fn resolve(&self, table: &ClassTable) -> Result<CropFocus, InvalidValue> {
-        let base: Vec<(usize, &str)> = table
-            .channels
-            .iter()
-            .enumerate()
-            .filter(|(_, c)| c.role == ChannelRole::Base)
-            .map(|(i, c)| (i, c.name.as_str()))
-            .collect();
+        let base = table.channels_with(ChannelRole::Base);
+        let name_of = |c: usize| table.channels[c].name.as_str();
         let channels = self
             .classes
             .iter()
             .map(|name| {
                 base.iter()
-                    .find(|(_, n)| n == name)
-                    .and_then(|&(i, _)| u8::try_from(i).ok())
+                    .find(|&&c| name_of(c) == name)
+                    .and_then(|&c| u8::try_from(c).ok())
                     .ok_or_else(|| {
-                        let known: Vec<&str> = base.iter().map(|&(_, n)| n).collect();
+                        let known: Vec<&str> = base.iter().map(|&c| name_of(c)).collect();
                         InvalidValue::new(
                             "data.focus.classes",
                             format!(
