@@ -1,6 +1,7 @@
 //! Training throughput of a training config's model: full SGD steps (forward, weighted CE +
-//! Lovasz-softmax, backward, optimiser update) on crops of the config's size and batch, with
-//! inputs prepared beforehand, the way the trainer sees them from its background loader.
+//! Lovasz-softmax, backward, optimiser update: the trainer's own step) on crops of the
+//! config's size and batch, with inputs prepared beforehand, the way the trainer sees them
+//! from its background loader.
 //!
 //! Steps run on the config's `optim.replicas` threads, as in the trainer; `--replicas N`
 //! overrides it (compare 1 and 2 to see what data parallelism buys on this machine).
@@ -15,13 +16,14 @@ use std::time::Instant;
 use burn::tensor::Tensor;
 use lidarseg_export::dataset::loader::Batch;
 use lidarseg_export::model::SegmentationModel;
+use lidarseg_export::run::config::TrainConfig;
+use lidarseg_export::run::device::training_device;
 use lidarseg_export::train::base::{optimizer, part_loss};
-use lidarseg_export::train::config::TrainConfig;
-use lidarseg_export::train::device::training_device;
 use lidarseg_export::train::replicas::Replicas;
-use lidarseg_runtime::class_table::IGNORE_TARGET;
+use lidarseg_export::train::steps::Stepper;
+use lidarseg_runtime::classes::table::IGNORE_TARGET;
 use lidarseg_runtime::projection::CHANNELS;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::sensor::SensorConfig;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -69,7 +71,11 @@ fn main() -> Result<(), BenchError> {
     let mut optim = optimizer(&config);
     let replicas = Replicas::new(config.optim.replicas)?;
     let weights = Tensor::<1>::ones([CLASSES], &device);
-    let loss = part_loss::<BenchError>(device.clone(), weights);
+    let stepper = Stepper {
+        replicas: &replicas,
+        loss: part_loss::<BenchError>(device.clone(), weights),
+        seed: config.seed,
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let batches: Vec<Batch> = (0..4)
         .map(|_| Batch {
@@ -103,13 +109,10 @@ fn main() -> Result<(), BenchError> {
         if i == 3 {
             started = Instant::now();
         }
-        let step = replicas.gradients(
-            &model,
-            &batches[i % batches.len()],
-            (config.seed, i as u64),
-            loss.clone(),
-        )?;
-        model = optim.step(config.optim.lr, model, step.grads);
+        let batch = &batches[i % batches.len()];
+        model = stepper
+            .step::<BenchError>(model, &mut optim, batch, (0, i), config.optim.lr)?
+            .0;
     }
     let seconds = started.elapsed().as_secs_f64();
     println!(

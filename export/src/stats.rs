@@ -6,8 +6,8 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use lidarseg_runtime::classes::{DatasetClasses, SplitName};
-use lidarseg_runtime::dataset::{Dataset, DatasetError, Frame};
-use lidarseg_runtime::scanfile::{ScanFileError, ScanReader};
+use lidarseg_runtime::scan::dataset::{Dataset, DatasetError, Frame};
+use lidarseg_runtime::scan::file::{ScanFileError, ScanReader};
 use rayon::prelude::*;
 
 /// Why statistics could not be computed.
@@ -101,7 +101,7 @@ impl Acc {
 fn count_frame(
     frame: &Frame,
     classes: &DatasetClasses,
-    map: &lidarseg_runtime::labelmap::LabelMap,
+    map: &lidarseg_runtime::classes::label_map::LabelMap,
     reader: &mut ScanReader,
     labels: &mut Vec<u32>,
 ) -> Result<Acc, StatsError> {

@@ -9,9 +9,9 @@ use std::time::{Duration, Instant};
 
 use tract_onnx::prelude::*;
 
-use lidarseg_runtime::bundle::open_full;
+use lidarseg_runtime::engine::load::open_full;
 use lidarseg_runtime::projection::{CHANNELS, RangeProjector};
-use lidarseg_runtime::street::street_scan;
+use lidarseg_runtime::tools::street::street_scan;
 
 fn median_ms(mut times: Vec<Duration>) -> f64 {
     times.sort();

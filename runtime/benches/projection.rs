@@ -10,14 +10,14 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use lidarseg_runtime::fork::{Fork, Helper, Serial};
-use lidarseg_runtime::knn::{KnnConfig, KnnRefiner, KnnScope, KnnScratch};
-use lidarseg_runtime::point::Point;
+use lidarseg_runtime::projection::knn::{KnnConfig, KnnRefiner, KnnScope, KnnScratch};
+use lidarseg_runtime::projection::unprojection::unproject;
 use lidarseg_runtime::projection::{Normalization, RangeProjector};
-use lidarseg_runtime::scanfile::ScanReader;
-use lidarseg_runtime::sensor::SensorConfig;
-use lidarseg_runtime::street::street_scan;
-use lidarseg_runtime::unprojection::unproject;
+use lidarseg_runtime::scan::file::ScanReader;
+use lidarseg_runtime::scan::point::Point;
+use lidarseg_runtime::scan::sensor::SensorConfig;
+use lidarseg_runtime::threads::fork::{Fork, Helper, Serial};
+use lidarseg_runtime::tools::street::street_scan;
 
 const POINTS: usize = 120_000;
 const RUNS: usize = 60;

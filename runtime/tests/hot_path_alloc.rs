@@ -8,10 +8,10 @@ use std::cell::Cell;
 use std::path::Path;
 
 use lidarseg_runtime::Point;
-use lidarseg_runtime::bundle::open_full;
 use lidarseg_runtime::classes::DatasetClasses;
+use lidarseg_runtime::engine::load::open_full;
 use lidarseg_runtime::engine::segmenter::Segmenter;
-use lidarseg_runtime::knn::{KnnConfig, KnnRefiner};
+use lidarseg_runtime::projection::knn::{KnnConfig, KnnRefiner};
 use tract_onnx::prelude::*;
 
 struct Counting;

@@ -14,14 +14,14 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use lidarseg_runtime::Point;
-use lidarseg_runtime::bundle::open_full;
 use lidarseg_runtime::classes::DatasetClasses;
+use lidarseg_runtime::engine::load::open_full;
 use lidarseg_runtime::engine::segmenter::Segmenter;
 use lidarseg_runtime::ipc::services::ServiceNames;
 use lidarseg_runtime::ipc::vehicle::{LabelsReceiver, ScanSender};
 use lidarseg_runtime::ipc::wire::{ScanHeader, errors, flags, stage};
-use lidarseg_runtime::knn::KnnRefiner;
-use lidarseg_runtime::runtime_config::RuntimeConfig;
+use lidarseg_runtime::projection::knn::KnnRefiner;
+use lidarseg_runtime::serve::config::RuntimeConfig;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

@@ -1,20 +1,24 @@
-//! Fixtures shared by the end-to-end tests in `tests/`: a tiny trained model, its bundle,
-//! the repository's configs. Test support only; nothing here ships.
+//! Fixtures shared by the end-to-end tests in `tests/`: a tiny trained model, its bundle in
+//! a scratch directory, the repository's configs, and generators of hostile scans for
+//! property tests. Test support only; nothing here ships.
 
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
 use burn::optim::{GradientsParams, SgdConfig};
 use burn::tensor::{Device, Distribution, Tensor};
+use proptest::prelude::*;
+use tempfile::TempDir;
 
 use lidarseg_export::bundle::build::{BundleMeta, build_bundle};
 use lidarseg_export::bundle::write::write_bundle_dir;
 use lidarseg_export::model::{ModelConfig, SegmentationModel};
+use lidarseg_runtime::Point;
 use lidarseg_runtime::bundle::manifest::{BundleKind, TrainingInfo};
-use lidarseg_runtime::class_table::ClassTable;
 use lidarseg_runtime::classes::DatasetClasses;
+use lidarseg_runtime::classes::table::ClassTable;
 use lidarseg_runtime::projection::Normalization;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 /// Rows of the tiny sensor's image (the VLP-16's 16 beams).
 pub const H: usize = 16;
@@ -100,4 +104,36 @@ pub fn tiny_base_bundle(dir: &Path) -> (SegmentationModel, PathBuf) {
         &out,
     );
     (model, out)
+}
+
+/// [`tiny_base_bundle`] in a fresh scratch directory, which is removed when the returned
+/// [`TempDir`] is dropped.
+pub fn scratch_base_bundle() -> (TempDir, SegmentationModel, PathBuf) {
+    let dir = tempfile::tempdir().expect("a scratch directory");
+    let (model, bundle) = tiny_base_bundle(dir.path());
+    (dir, model, bundle)
+}
+
+/// One coordinate as a sensor driver might hand it over, hostile values included: ordinary
+/// ranges mostly, and now and then zero, a huge value or a non-finite one.
+fn coordinate() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        8 => -80.0f32..80.0,
+        1 => Just(0.0f32),
+        1 => prop_oneof![Just(f32::NAN), Just(f32::INFINITY), Just(f32::NEG_INFINITY), Just(1e30f32)],
+    ]
+}
+
+/// Scans of up to `max_points` points with hostile coordinates and remissions (see
+/// [`coordinate`]): points behind, above and below the field of view, at the origin, at
+/// infinity and NaN among ordinary ones.
+pub fn hostile_scan(max_points: usize) -> impl Strategy<Value = Vec<Point>> {
+    let point =
+        (coordinate(), coordinate(), coordinate(), coordinate()).prop_map(|(x, y, z, r)| Point {
+            x,
+            y,
+            z,
+            remission: r.abs(),
+        });
+    proptest::collection::vec(point, 0..=max_points)
 }

@@ -9,9 +9,9 @@ use lidarseg_runtime::bundle::manifest::{
     Manifest, NetworkSpec, TrainingInfo,
 };
 use lidarseg_runtime::bundle::verify::parse_manifest;
-use lidarseg_runtime::class_table::ClassTable;
+use lidarseg_runtime::classes::table::ClassTable;
 use lidarseg_runtime::projection::{CHANNELS, Normalization};
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use crate::model::{ModelConfig, SegmentationModel};
 use crate::onnx::graph::encode;

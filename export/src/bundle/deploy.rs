@@ -10,8 +10,9 @@ use std::time::Duration;
 
 use lidarseg_runtime::bundle::manifest::MANIFEST_FILE;
 use lidarseg_runtime::bundle::verify::{BundleError, verify};
-use lidarseg_runtime::ipc::control::{ControlClient, ControlError, ControlResponse};
+use lidarseg_runtime::ipc::control::{ControlClient, ControlError};
 use lidarseg_runtime::ipc::services::ServiceNames;
+use lidarseg_runtime::ipc::wire::ControlResponse;
 
 use super::write::{WriteError, write_bundle_dir};
 

@@ -5,12 +5,13 @@ use std::path::{Path, PathBuf};
 
 use lidarseg_runtime::bundle::manifest::{BundleKind, Manifest, TrainingInfo};
 use lidarseg_runtime::config::ConfigError;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use crate::eval::metrics::Scores;
 use crate::fewshot::finetune::FewShotRecord;
-use crate::train::checkpoint::{CheckpointError, SavedRun, read_toml};
-use crate::train::device::inference_device;
+use crate::run::checkpoint::SavedRun;
+use crate::run::device::inference_device;
+use crate::run::dir::{CheckpointError, read_toml};
 
 use super::build::{BuildError, BundleMeta, build_bundle};
 use super::write::{WriteError, write_bundle_dir};

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use lidarseg_export::bundle::deploy::{DeployOptions, deploy};
-use lidarseg_runtime::runtime_config::RuntimeConfig;
+use lidarseg_runtime::serve::config::RuntimeConfig;
 
 /// Arguments of `deploy`.
 #[derive(Debug, clap::Args)]

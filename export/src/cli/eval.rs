@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use lidarseg_export::train::evaluate::evaluate_run;
+use lidarseg_export::eval::run::evaluate_run;
+use lidarseg_export::train::steps::TrainObserver;
 use lidarseg_runtime::classes::SplitName;
 
 use super::train::Progress;
@@ -30,12 +31,13 @@ pub struct EvalArgs {
 
 /// Runs `eval`.
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+    let mut progress = Progress::new(0);
     let evaluation = evaluate_run(
         &args.checkpoint,
         &args.data,
         args.split,
         !args.no_knn,
-        &mut Progress::new(0),
+        &mut |frame, frames| progress.eval_progress(frame, frames),
     )
     .with_context(|| format!("evaluating {}", args.checkpoint.display()))?;
     let scores = &evaluation.scores;
@@ -45,7 +47,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| args.checkpoint.join(format!("eval-{}.json", args.split)));
     let text = serde_json::to_string_pretty(scores)?;
-    lidarseg_runtime::scanfile::write_atomic(&json, text.as_bytes())?;
+    lidarseg_runtime::fs::write_atomic(&json, text.as_bytes())?;
     println!("scores written to {}", json.display());
     Ok(())
 }

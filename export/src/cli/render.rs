@@ -4,10 +4,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use lidarseg_runtime::classes::DatasetClasses;
-use lidarseg_runtime::dataset::{frame_file, sequence_dir};
-use lidarseg_runtime::render::{RenderOptions, render_scan};
-use lidarseg_runtime::scanfile::ScanReader;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::dataset::{frame_file, sequence_dir};
+use lidarseg_runtime::scan::file::ScanReader;
+use lidarseg_runtime::scan::sensor::SensorConfig;
+use lidarseg_runtime::tools::render::{RenderOptions, render_scan};
 
 /// Arguments of `render`.
 #[derive(Debug, clap::Args)]

@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use lidarseg_export::fewshot::config::FewShotConfig;
 use lidarseg_export::fewshot::method::Method;
-use lidarseg_export::fewshot::reproduce::{Grid, reproduce, table_one};
+use lidarseg_export::fewshot::reproduce::{Grid, reproduce};
+use lidarseg_export::report::tables::table_one;
 
 use super::train::Progress;
 
@@ -75,7 +76,7 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let command: Vec<String> = std::env::args().collect();
     let command_file = args.out.join("command.txt");
-    lidarseg_runtime::scanfile::write_atomic(
+    lidarseg_runtime::fs::write_atomic(
         &command_file,
         format!("{}\n", command.join(" ")).as_bytes(),
     )

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use lidarseg_export::stats;
 use lidarseg_runtime::classes::DatasetClasses;
-use lidarseg_runtime::dataset::Dataset;
+use lidarseg_runtime::scan::dataset::Dataset;
 
 /// Arguments of `stats`.
 #[derive(Debug, clap::Args)]

@@ -6,7 +6,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use lidarseg_export::synth::{self, SynthConfig};
 use lidarseg_runtime::classes::{DatasetClasses, SplitName};
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 /// Arguments of `synth`.
 #[derive(Debug, clap::Args)]

@@ -4,8 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use lidarseg_export::train::base::{EpochRecord, TrainObserver, train_base};
-use lidarseg_export::train::config::TrainConfig;
+use lidarseg_export::run::config::TrainConfig;
+use lidarseg_export::run::dir::EpochRecord;
+use lidarseg_export::train::base::train_base;
+use lidarseg_export::train::steps::TrainObserver;
 
 /// Arguments of `train-base`.
 #[derive(Debug, clap::Args)]
@@ -121,10 +123,10 @@ pub fn run(args: &TrainBaseArgs) -> anyhow::Result<()> {
         .model
         .resolve()
         .map_err(|e| e.in_file(&args.config))?;
-    let sensor = lidarseg_runtime::sensor::SensorConfig::load(&config.data.sensor)?;
+    let sensor = lidarseg_runtime::scan::sensor::SensorConfig::load(&config.data.sensor)?;
     let (h, w) = (sensor.image.height, sensor.image.width);
     let dataset_classes = lidarseg_runtime::classes::DatasetClasses::load(&config.data.classes)?;
-    let classes = lidarseg_runtime::class_table::ClassTable::base(&dataset_classes).len();
+    let classes = lidarseg_runtime::classes::table::ClassTable::base(&dataset_classes).len();
     println!(
         "model: {:.3} M parameters; {:.3} GFLOP per {h} x {w} scan with a {classes}-class head (backbone {:.3}); training crops {h} x {}, batch {}",
         model.num_params(classes) as f64 / 1e6,

@@ -7,7 +7,7 @@
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use lidarseg_runtime::class_table::{ChannelRole, ClassTable};
+use lidarseg_runtime::classes::table::{ChannelRole, ClassTable};
 use lidarseg_runtime::config::InvalidValue;
 
 /// `[data.focus]` of a training config: which base classes focused crops are centred on and
@@ -144,7 +144,7 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    use lidarseg_runtime::class_table::IGNORE_TARGET;
+    use lidarseg_runtime::classes::table::IGNORE_TARGET;
 
     fn config(classes: &[&str], probability: f64) -> FocusConfig {
         FocusConfig {

@@ -11,15 +11,16 @@ use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use lidarseg_runtime::class_table::{ClassTable, TargetPolicy};
 use lidarseg_runtime::classes::DatasetClasses;
-use lidarseg_runtime::dataset::Frame;
+use lidarseg_runtime::classes::table::{ClassTable, TargetPolicy};
 use lidarseg_runtime::projection::Normalization;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::dataset::Frame;
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use super::augment::AugmentConfig;
 use super::focus::CropFocus;
 use super::sample::{Crop, SampleBuilder, SampleError};
+use crate::seed::finalize;
 
 /// Everything needed to make a sample, shared by the worker threads.
 #[derive(Debug, Clone)]
@@ -118,13 +119,12 @@ impl Batch {
 
 /// A value drawn from the seed, the epoch and a position, independent of any other draw.
 fn stream_seed(seed: u64, epoch: u64, position: u64) -> u64 {
-    // SplitMix64 over the three, so neighbouring positions give unrelated streams.
-    let mut z = seed
-        ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ position.wrapping_mul(0xD1B5_4A32_D192_ED03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    // SplitMix64's output function over the three, so neighbouring positions give unrelated
+    // streams.
+    finalize(
+        seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ position.wrapping_mul(0xD1B5_4A32_D192_ED03),
+    )
 }
 
 /// The frame order of `epoch`: a permutation of `0..n` (identity without shuffling).

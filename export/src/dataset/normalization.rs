@@ -5,12 +5,12 @@
 use rayon::prelude::*;
 
 use lidarseg_runtime::Point;
-use lidarseg_runtime::dataset::Frame;
 use lidarseg_runtime::projection::{
     CHANNELS, EMPTY, Normalization, ProjectionError, RangeProjector,
 };
-use lidarseg_runtime::scanfile::{ScanFileError, ScanReader};
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::dataset::Frame;
+use lidarseg_runtime::scan::file::{ScanFileError, ScanReader};
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 /// Running sums of the channels over filled pixels.
 #[derive(Debug, Clone, Copy, Default)]

@@ -5,13 +5,13 @@
 use std::path::PathBuf;
 
 use lidarseg_runtime::Point;
-use lidarseg_runtime::class_table::{ClassTable, IGNORE_TARGET, TargetPolicy};
 use lidarseg_runtime::classes::DatasetClasses;
-use lidarseg_runtime::dataset::Frame;
-use lidarseg_runtime::labelmap::{LabelMap, UnknownRawIds};
+use lidarseg_runtime::classes::label_map::{LabelMap, UnknownRawIds};
+use lidarseg_runtime::classes::table::{ClassTable, IGNORE_TARGET, TargetPolicy};
 use lidarseg_runtime::projection::{CHANNELS, Normalization, ProjectionError, RangeProjector};
-use lidarseg_runtime::scanfile::{ScanFileError, ScanReader};
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::dataset::Frame;
+use lidarseg_runtime::scan::file::{ScanFileError, ScanReader};
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use super::augment::AugmentConfig;
 

@@ -1,16 +1,30 @@
-//! Evaluation: per-point predictions of a model over a split, through the same
-//! unprojection (and optional kNN) the runtime uses, into a point-wise confusion matrix.
+//! Evaluation, all of it, in one place:
+//!
+//! - [`Evaluator`] (here): per-point predictions of any per-pixel classifier over frames,
+//!   through the same unprojection (and optional kNN) the runtime uses, into a point-wise
+//!   confusion matrix;
+//! - [`predict`]: a burn model as such a classifier;
+//! - [`score`]: the confusion of a burn model on every n-th frame, what training validates
+//!   and a run's final evaluation scores;
+//! - [`run`]: a run's evaluation (scores, report, files) and the evaluation of a saved run's
+//!   latest checkpoint on any split.
 
-pub use lidarseg_runtime::metrics;
+pub mod predict;
+pub mod run;
+pub mod score;
 
-use lidarseg_runtime::class_table::ClassTable;
-use lidarseg_runtime::classes::TrainId;
-use lidarseg_runtime::dataset::Frame;
-use lidarseg_runtime::fork::Serial;
-use lidarseg_runtime::knn::KnnRefiner;
-use lidarseg_runtime::unprojection::{LabelScratch, label_points};
+pub use lidarseg_runtime::tools::metrics;
+
+use lidarseg_runtime::classes::table::ClassTable;
+use lidarseg_runtime::classes::{DatasetClasses, TrainId};
+use lidarseg_runtime::projection::knn::KnnRefiner;
+use lidarseg_runtime::projection::unprojection::{LabelScratch, label_points};
+use lidarseg_runtime::scan::dataset::Frame;
+use lidarseg_runtime::threads::fork::Serial;
 
 use crate::dataset::sample::{SampleBuilder, SampleError};
+use crate::run::dir::CheckpointError;
+use crate::run::prepare::PrepareError;
 use metrics::ConfusionMatrix;
 
 /// Anything that labels every pixel of a normalised range image with an output channel.
@@ -40,6 +54,12 @@ pub enum EvalError {
         /// Why.
         reason: String,
     },
+    /// The run directory, its checkpoint or its report could not be read or written.
+    #[error(transparent)]
+    Run(#[from] CheckpointError),
+    /// The run's config does not fit the dataset it is evaluated on.
+    #[error(transparent)]
+    Prepare(#[from] PrepareError),
 }
 
 /// What an evaluation needs besides the model and the frames.
@@ -55,7 +75,22 @@ pub struct Evaluator<'a> {
     pub knn: Option<&'a KnnRefiner>,
 }
 
-impl Evaluator<'_> {
+impl<'a> Evaluator<'a> {
+    /// An evaluator of models with output channels `table` on the dataset classes
+    /// `classes`, refining with `knn` where given.
+    pub fn new(
+        classes: &DatasetClasses,
+        table: &'a ClassTable,
+        knn: Option<&'a KnnRefiner>,
+    ) -> Self {
+        Self {
+            table,
+            num_train: classes.num_train(),
+            ignore: classes.ignore_id(),
+            knn,
+        }
+    }
+
     /// Evaluates `classifier` on `frames`: each scan is projected, classified per pixel, and
     /// its points labelled by unprojection (refined by kNN if configured), then counted
     /// against the ground truth. `on_frame` is called after each frame (for progress).

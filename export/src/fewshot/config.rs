@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use lidarseg_runtime::config::{ConfigError, InvalidValue, read_toml};
 
 use crate::dataset::augment::AugmentConfig;
-use crate::train::config::{
+use crate::run::config::{
     LoaderSettings, check_counts, check_fraction, check_positive, check_power, check_replicas,
     one_replica,
 };

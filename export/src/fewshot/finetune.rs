@@ -17,31 +17,35 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use burn::module::Module;
+use burn::optim::ModuleOptimizer;
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
-use lidarseg_runtime::class_table::{ChannelRole, ClassTable, TargetPolicy};
-use lidarseg_runtime::classes::SplitName;
-use lidarseg_runtime::dataset::Frame;
-use lidarseg_runtime::scanfile::ScanReader;
+use lidarseg_runtime::classes::table::{ChannelRole, ClassTable, TargetPolicy};
+use lidarseg_runtime::classes::{DatasetClasses, SplitName};
+use lidarseg_runtime::scan::dataset::Frame;
+use lidarseg_runtime::scan::file::ScanReader;
 
 use super::config::FewShotConfig;
 use super::init::with_mib_novel_head;
 use super::method::Method;
-use super::shots::{ShotError, ShotSelection, draw_shots, scans_containing};
-use crate::dataset::loader::{Batch, EpochBatches, LoaderConfig};
+use super::shots::{FrameId, ShotError, ShotSelection, draw_shots, scans_containing};
+use crate::dataset::loader::Batch;
+use crate::eval::Evaluator;
 use crate::eval::metrics::Scores;
+use crate::eval::run::RunEvaluation;
+use crate::eval::score::confusion;
 use crate::loss::fewshot::teacher_probabilities;
 use crate::loss::{LossError, class_weights};
-use crate::model::{ModelError, SegmentationModel};
-use crate::train::base::{
-    EpochRecord, TrainError, TrainObserver, append_metrics, confusion, knn_refiner, prepare,
-    present_frames, sgd,
-};
-use crate::train::checkpoint::{CheckpointError, RunDir, SavedRun, write_toml};
-use crate::train::device::{inference_device, training_device};
-use crate::train::evaluate::RunEvaluation;
-use crate::train::replicas::{ReplicaError, Replicas, StepGradients};
+use crate::model::{Backbone, ModelError, SegmentationModel};
+use crate::run::checkpoint::SavedRun;
+use crate::run::device::{inference_device, training_device};
+use crate::run::dir::{CheckpointError, RunDir, write_toml};
+use crate::run::prepare::{knn_refiner, prepare, present_frames};
+use crate::train::base::sgd;
+use crate::train::error::TrainError;
+use crate::train::replicas::{ReplicaError, Replicas};
+use crate::train::steps::{Pass, PassData, Stepper, TrainObserver, finish_pass};
 use crate::train::tensors::{input_tensor, target};
 
 /// Why an adaptation run stopped.
@@ -128,7 +132,7 @@ pub struct FineTuneSummary {
 /// background and novel channels by their frequency, base channels 0.
 fn shot_class_weights(
     frames: &[Frame],
-    classes: &lidarseg_runtime::classes::DatasetClasses,
+    classes: &DatasetClasses,
     table: &ClassTable,
     power: f64,
 ) -> Result<Vec<f32>, FineTuneError> {
@@ -165,44 +169,112 @@ pub fn finetune(
 ) -> Result<FineTuneSummary, FineTuneError> {
     let base = SavedRun::load(job.base, &training_device())?;
     let teacher = SavedRun::load(job.base, &inference_device())?.model.valid();
-    let prepared = prepare(&base.config, job.data)?;
+    let prepared = prepare(&base.config, job.data).map_err(TrainError::from)?;
     let run = RunDir::create(job.out)?;
     if run.has_state() {
         return Err(FineTuneError::Exists(job.out.to_path_buf()));
     }
     let classes = &prepared.classes;
-    let train_frames = present_frames(&prepared, SplitName::Train, job.data)?;
-    let valid_frames = present_frames(&prepared, SplitName::Valid, job.data)?;
+    let train_frames =
+        present_frames(&prepared, SplitName::Train, job.data).map_err(TrainError::from)?;
+    let valid_frames =
+        present_frames(&prepared, SplitName::Valid, job.data).map_err(TrainError::from)?;
     let min_points = job.config.min_points;
     let containing = scans_containing(&train_frames, classes, min_points)?;
     let shots = draw_shots(&containing, classes, job.shots, job.seed, min_points)?;
+    let frames = shot_frames(&train_frames, &shots);
+
+    let table = ClassTable::with_novel(classes);
+    let old = table.len() - table.channels_with(ChannelRole::Novel).len();
+    let class_weights =
+        shot_class_weights(&frames, classes, &table, job.config.class_weight_power)?;
+    write_run_files(&run, job, &base, &table, &shots, &class_weights)?;
+    let weights = Tensor::<1>::from_floats(class_weights.as_slice(), &training_device());
+    let model_error = |source| FineTuneError::Model {
+        run: job.base.to_path_buf(),
+        source,
+    };
+    let model = with_mib_novel_head(base.model, table.len() - old).map_err(model_error)?;
+    let (model, frozen_backbone) = trainable(model, &teacher, job.method);
+    let mut optim = sgd(job.config.optim.momentum, job.config.optim.weight_decay);
+    let source = prepared.source(
+        base.stats.normalization,
+        &table,
+        TargetPolicy::NovelForeground,
+    );
+    let loader = job.config.loader.shuffled(
+        job.config.optim.batch_size,
+        job.config.crop_width,
+        job.config.augment,
+        job.seed,
+    );
+    let data = PassData {
+        source: &source,
+        frames,
+        loader,
+    };
+    let replicas = Replicas::new(job.config.optim.replicas).map_err(TrainError::from)?;
+    let stepper = Stepper {
+        replicas: &replicas,
+        loss: method_loss(job, teacher, frozen_backbone, weights, old),
+        seed: job.seed,
+    };
+    let started = Instant::now();
+    let (model, passes, steps) =
+        train_steps(job, &stepper, model, &mut optim, &data, &run, observer)?;
+    let train_seconds = started.elapsed().as_secs_f64();
+    run.save(&model, &optim, passes, steps)?;
+    let knn = knn_refiner(job.config.eval.knn).map_err(TrainError::from)?;
+    let evaluator = Evaluator::new(classes, &table, knn.as_ref());
+    let matrix = confusion(
+        &model,
+        &source,
+        &evaluator,
+        &valid_frames,
+        job.config.eval.frame_stride,
+        &mut |frame, frames| observer.eval_progress(frame, frames),
+    )
+    .map_err(TrainError::from)?;
+    let evaluation = RunEvaluation::new(matrix, &source.classes);
+    evaluation.write_into(run.root())?;
+    Ok(FineTuneSummary {
+        scores: evaluation.scores,
+        shots,
+        train_seconds,
+    })
+}
+
+/// The training frames that are among the `shots` drawn: the frames the run learns from.
+fn shot_frames(train_frames: &[&Frame], shots: &ShotSelection) -> Arc<[Frame]> {
     let chosen = shots.frames();
-    let frames: Arc<[Frame]> = train_frames
+    train_frames
         .iter()
         .filter(|f| {
             chosen
-                .binary_search(&super::shots::FrameId {
+                .binary_search(&FrameId {
                     sequence: f.sequence,
                     index: f.index,
                 })
                 .is_ok()
         })
         .map(|f| (*f).clone())
-        .collect();
+        .collect()
+}
 
-    let table = ClassTable::with_novel(classes);
-    let old = table.len() - table.channels_with(ChannelRole::Novel).len();
-    let class_weights = shot_class_weights(
-        &frames,
-        &prepared.classes,
-        &table,
-        job.config.class_weight_power,
-    )?;
-    write_toml(&run.path("config.toml"), &base.config)?;
-    write_toml(&run.path("model.toml"), &base.model_config)?;
+/// Writes what the run is made of into its directory: the base run's config, model shape
+/// and data statistics (the data, sensor, network and normalisation it adapts), the class
+/// table with the novel channels, the shots drawn and the adaptation's own record.
+fn write_run_files(
+    run: &RunDir,
+    job: &FineTune<'_>,
+    base: &SavedRun,
+    table: &ClassTable,
+    shots: &ShotSelection,
+    class_weights: &[f32],
+) -> Result<(), CheckpointError> {
+    run.write_setup(&base.config, &base.model_config, table)?;
     write_toml(&run.path("data_stats.toml"), &base.stats)?;
-    write_toml(&run.path("classes.toml"), &table)?;
-    write_toml(&run.path("shots.toml"), &shots)?;
+    write_toml(&run.path("shots.toml"), shots)?;
     write_toml(
         &run.path("fewshot.toml"),
         &FewShotRecord {
@@ -211,128 +283,98 @@ pub fn finetune(
             seed: job.seed,
             base_run: job.base.to_path_buf(),
             config: job.config.clone(),
-            class_weights: class_weights.clone(),
+            class_weights: class_weights.to_vec(),
         },
-    )?;
-    let weights =
-        burn::tensor::Tensor::<1>::from_floats(class_weights.as_slice(), &training_device());
+    )
+}
 
-    let model_error = |source| FineTuneError::Model {
-        run: job.base.to_path_buf(),
-        source,
-    };
-    let mut model = with_mib_novel_head(base.model, table.len() - old).map_err(model_error)?;
-    if job.method.freeze_base_head {
+/// `model` with what `method` does not train taken out of autodiff, and the frozen backbone
+/// (the teacher's copy) that computes the features where `method` freezes the backbone.
+fn trainable(
+    mut model: SegmentationModel,
+    teacher: &SegmentationModel,
+    method: Method,
+) -> (SegmentationModel, Option<Backbone>) {
+    if method.freeze_base_head {
         model.heads[0] = model.heads[0].clone().no_grad();
     }
-    let frozen_backbone = job.method.freeze_backbone.then(|| teacher.backbone.clone());
+    let frozen_backbone = method.freeze_backbone.then(|| teacher.backbone.clone());
     if frozen_backbone.is_some() {
         // The features come from the teacher's copy; the model's own backbone (the same
         // weights) stays out of the autodiff graph, or every step's fork of it would leave a
         // tracked leaf per parameter behind that no backward pass ever frees.
         model.backbone = model.backbone.clone().no_grad();
     }
-    let mut optim = sgd(job.config.optim.momentum, job.config.optim.weight_decay);
-    let source = prepared.source(
-        base.stats.normalization,
-        &table,
-        TargetPolicy::NovelForeground,
-    );
-    let loader = LoaderConfig {
-        batch_size: job.config.optim.batch_size,
-        crop_width: Some(job.config.crop_width),
-        focus: None,
-        augment: Some(job.config.augment),
-        shuffle: true,
-        seed: job.seed,
-        workers: job.config.loader.workers,
-        prefetch: job.config.loader.prefetch,
-    };
-    let replicas = Replicas::new(job.config.optim.replicas).map_err(TrainError::from)?;
-    let loss = {
-        let (train_device, infer_device) = (training_device(), inference_device());
-        let (method, kd_weight) = (job.method, job.config.optim.kd_weight);
-        let teacher = method.needs_teacher().then_some(teacher);
-        move |model: &SegmentationModel, part: &Batch| -> Result<Tensor<1>, FineTuneError> {
-            let logits = match &frozen_backbone {
-                Some(backbone) => {
-                    let features = backbone.forward(input_tensor(part, &infer_device));
-                    model.head_forward(features.to_device(&train_device))
-                }
-                None => model.forward(input_tensor(part, &train_device)),
-            };
-            let teacher_probs = teacher.as_ref().map(|teacher| {
-                teacher_probabilities(teacher.forward(input_tensor(part, &infer_device)))
-                    .to_device(&train_device)
-            });
-            Ok(method.loss(
-                logits,
-                &target(part, &train_device),
-                Some(&weights),
-                teacher_probs,
-                old,
-                kd_weight,
-            )?)
-        }
-    };
-    let started = Instant::now();
-    let (mut step, mut pass) = (0usize, 0usize);
-    let total_steps = job.config.total_steps(frames.len());
-    while step < total_steps {
-        let pass_started = Instant::now();
-        let batches = EpochBatches::start(&source, frames.clone(), pass as u64, &loader);
-        let in_pass = batches.len().min(total_steps - step);
-        observer.epoch_started(pass, in_pass);
-        let (mut loss_sum, mut samples, mut lr) = (0.0f64, 0usize, 0.0);
-        for (i, batch) in batches.take(in_pass).enumerate() {
-            let batch = batch.map_err(TrainError::from)?;
-            lr = job.config.learning_rate(step, total_steps);
-            let StepGradients { loss: value, grads } =
-                replicas.gradients(&model, &batch, (job.seed, step as u64), loss.clone())?;
-            if !value.is_finite() {
-                return Err(TrainError::Diverged {
-                    epoch: pass,
-                    step,
-                    loss: value,
-                }
-                .into());
+    (model, frozen_backbone)
+}
+
+/// The loss of one part of a batch under `job`'s method, in the form
+/// [`Replicas::gradients`] takes: the logits through `frozen_backbone` (in inference mode)
+/// where the method freezes it, the teacher's probabilities where it distils, and the
+/// method's combination of losses with class weights `weights` over `old` old channels.
+fn method_loss(
+    job: &FineTune<'_>,
+    teacher: SegmentationModel,
+    frozen_backbone: Option<Backbone>,
+    weights: Tensor<1>,
+    old: usize,
+) -> impl Fn(&SegmentationModel, &Batch) -> Result<Tensor<1>, FineTuneError> + Clone + Send + 'static
+{
+    let (train_device, infer_device) = (training_device(), inference_device());
+    let (method, kd_weight) = (job.method, job.config.optim.kd_weight);
+    let teacher = method.needs_teacher().then_some(teacher);
+    move |model: &SegmentationModel, part: &Batch| -> Result<Tensor<1>, FineTuneError> {
+        let logits = match &frozen_backbone {
+            Some(backbone) => {
+                let features = backbone.forward(input_tensor(part, &infer_device));
+                model.head_forward(features.to_device(&train_device))
             }
-            model = optim.step(lr, model, grads);
-            observer.step(pass, i, value, lr);
-            loss_sum += f64::from(value);
-            samples += batch.size;
-            step += 1;
-        }
-        let seconds = pass_started.elapsed().as_secs_f64();
-        pass += 1;
-        let record = EpochRecord {
-            epoch: pass,
-            loss: loss_sum / in_pass.max(1) as f64,
-            lr,
-            samples_per_second: samples as f64 / seconds.max(1e-9),
-            seconds,
-            valid: None,
+            None => model.forward(input_tensor(part, &train_device)),
         };
-        append_metrics(&run.path("metrics.jsonl"), &record)?;
-        observer.epoch_finished(&record);
+        let teacher_probs = teacher.as_ref().map(|teacher| {
+            teacher_probabilities(teacher.forward(input_tensor(part, &infer_device)))
+                .to_device(&train_device)
+        });
+        Ok(method.loss(
+            logits,
+            &target(part, &train_device),
+            Some(&weights),
+            teacher_probs,
+            old,
+            kd_weight,
+        )?)
     }
-    let train_seconds = started.elapsed().as_secs_f64();
-    run.save(&model, &optim, pass, step)?;
-    let knn = knn_refiner(job.config.eval.knn)?;
-    let evaluator = prepared.evaluator(&table, knn.as_ref());
-    let matrix = confusion(
-        &model,
-        &source,
-        &evaluator,
-        &valid_frames,
-        job.config.eval.frame_stride,
-        observer,
-    )?;
-    let evaluation = RunEvaluation::new(matrix, &source.classes);
-    evaluation.write_into(run.root())?;
-    Ok(FineTuneSummary {
-        scores: evaluation.scores,
-        shots,
-        train_seconds,
-    })
+}
+
+/// Trains `model` for `job`'s schedule: passes over the shot frames of `data`, the last one
+/// cut short where the schedule's steps end, the learning rate falling over the whole run;
+/// each pass logged in `run`. Returns the trained model, the passes and the steps done.
+fn train_steps<L>(
+    job: &FineTune<'_>,
+    stepper: &Stepper<'_, L>,
+    mut model: SegmentationModel,
+    optim: &mut ModuleOptimizer,
+    data: &PassData<'_>,
+    run: &RunDir,
+    observer: &mut dyn TrainObserver,
+) -> Result<(SegmentationModel, usize, usize), FineTuneError>
+where
+    L: Fn(&SegmentationModel, &Batch) -> Result<Tensor<1>, FineTuneError> + Clone + Send + 'static,
+{
+    let (mut step, mut pass) = (0usize, 0usize);
+    let total_steps = job.config.total_steps(data.frames.len());
+    while step < total_steps {
+        let this = Pass {
+            index: pass,
+            first_step: step,
+            max_steps: total_steps - step,
+        };
+        let schedule = |step| job.config.learning_rate(step, total_steps);
+        let (trained, totals) = stepper.pass(model, optim, data, &this, schedule, observer)?;
+        model = trained;
+        step += totals.steps;
+        pass += 1;
+        finish_pass(run, &totals, pass, totals.lr.unwrap_or(0.0), None, observer)?;
+    }
+    Ok((model, pass, step))
 }

@@ -8,8 +8,9 @@
 //!
 //! - [`method`]: the methods compared (ours, LwF, GFSS, GFSS-dyn, ours-head) and the loss
 //!   ablation, each a combination of losses and of what trains;
-//! - [`finetune`]: one adaptation run, into a run directory that `export` and `eval` read;
-//! - [`reproduce`]: the grid of methods and shot counts and the paper's tables and plot.
+//! - [`finetune`]: one adaptation run, into a run directory that `export` and `eval` read,
+//!   its steps those of [`crate::train::steps`];
+//! - [`reproduce`]: the grid of methods and shot counts, written up by [`crate::report`].
 //!
 //! The losses are in [`crate::loss::fewshot`]; the schedule in [`config`].
 

@@ -15,8 +15,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use lidarseg_runtime::classes::{DatasetClasses, TrainId};
-use lidarseg_runtime::dataset::Frame;
-use lidarseg_runtime::scanfile::{ScanFileError, ScanReader};
+use lidarseg_runtime::scan::dataset::Frame;
+use lidarseg_runtime::scan::file::{ScanFileError, ScanReader};
 
 /// Why shots could not be drawn.
 #[derive(Debug, thiserror::Error)]

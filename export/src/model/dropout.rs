@@ -13,7 +13,7 @@ use burn::tensor::{Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::synth::rng::mix;
+use crate::seed::combine;
 
 thread_local! {
     /// This thread's mask stream; threads that never restart it start from key 0.
@@ -24,7 +24,7 @@ thread_local! {
 /// forward pass that follows on this thread draws the same masks every time it is given
 /// the same key.
 pub fn restart_masks(seed: u64, step: u64, part: u64) {
-    let key = mix(mix(mix(seed) ^ step) ^ part);
+    let key = combine(&[seed, step, part]);
     MASKS.with(|m| *m.borrow_mut() = ChaCha8Rng::seed_from_u64(key));
 }
 

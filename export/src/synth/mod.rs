@@ -31,9 +31,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use lidarseg_runtime::Point;
-use lidarseg_runtime::dataset::sequence_dir;
-use lidarseg_runtime::scanfile::ScanFileError;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::dataset::sequence_dir;
+use lidarseg_runtime::scan::file::ScanFileError;
+use lidarseg_runtime::scan::sensor::SensorConfig;
 use rayon::prelude::*;
 
 use self::objects::Object;
@@ -403,7 +403,8 @@ fn prepare_output(cfg: &SynthConfig) -> Result<(), SynthError> {
             std::fs::create_dir_all(&d).map_err(io(&d))?;
         }
     }
-    lidarseg_runtime::scanfile::write_atomic(&marker, cfg.marker_text().as_bytes())?;
+    lidarseg_runtime::fs::write_atomic(&marker, cfg.marker_text().as_bytes())
+        .map_err(ScanFileError::from)?;
     Ok(())
 }
 

@@ -10,15 +10,16 @@
 //! real spinning LiDAR; points are expressed in the sensor frame at the scan's start.
 
 use lidarseg_runtime::Point;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use super::geometry::{Ray, Vec3, Yaw};
 use super::materials::Surface;
 use super::objects::Object;
-use super::rng::{SynthRng, mix, normal, unit};
+use super::rng::{SynthRng, normal, unit};
 use super::shapes::Shape;
 use super::streets::StreetGrid;
 use super::trajectory::EgoState;
+use crate::seed::mix;
 
 /// Azimuth columns per culling sector.
 const COLUMNS_PER_SECTOR: usize = 4;

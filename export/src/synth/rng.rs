@@ -1,9 +1,12 @@
 //! Deterministic randomness. Every random choice is drawn from a `ChaCha8Rng` seeded from
 //! (dataset seed, sequence, item, purpose), or from a stateless hash of the same, so the
-//! output depends only on the arguments and never on how rayon schedules the work.
+//! output depends only on the arguments and never on how rayon schedules the work. The keys
+//! are mixed by [`crate::seed`].
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+use crate::seed::{combine, mix};
 
 /// The simulator's random generator.
 pub type SynthRng = ChaCha8Rng;
@@ -26,17 +29,9 @@ pub enum Purpose {
     Style = 6,
 }
 
-/// SplitMix64 finaliser: a strong 64-bit mix.
-pub fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// A 64-bit key from the dataset seed, a sequence, an item within it and a purpose.
 pub fn key(seed: u64, sequence: u32, item: u64, purpose: Purpose) -> u64 {
-    mix(mix(mix(seed ^ ((purpose as u64) << 56)) ^ u64::from(sequence)) ^ item)
+    combine(&[seed ^ ((purpose as u64) << 56), u64::from(sequence), item])
 }
 
 /// A generator for (seed, sequence, item, purpose).

@@ -9,7 +9,8 @@
 use super::geometry::{Ray, Vec3};
 use super::labels;
 use super::materials::{self, Material};
-use super::rng::{Purpose, SynthRng, chance, mix, pick, stream, uniform};
+use super::rng::{Purpose, SynthRng, chance, pick, stream, uniform};
+use crate::seed::mix;
 
 /// Grid lines generated on each side of the origin, per family.
 pub const LINES_PER_SIDE: usize = 40;

@@ -98,100 +98,160 @@ pub fn generate(
     inst: &mut Instances,
 ) -> Vec<Agent> {
     let mut rng = stream(seed, sequence, 0, Purpose::Traffic);
-    let mut agents = Vec::new();
-    let len = route.length;
-    let mut push = |rng: &mut SynthRng, kind, motion, lateral| {
-        let id = agents.len() as u64;
-        agents.push(Agent {
+    let mut agents = Agents {
+        seed,
+        sequence,
+        inst,
+        agents: Vec::new(),
+    };
+    let stretch = Stretch {
+        len: route.length,
+        lane,
+        duration,
+    };
+    // Each group draws from the one stream in this order, so a sequence's traffic stays
+    // what it was.
+    oncoming_vehicles(&mut rng, &mut agents, &stretch);
+    convoy_vehicles(&mut rng, &mut agents, &stretch);
+    bicyclists(&mut rng, &mut agents, &stretch);
+    motorcyclists(&mut rng, &mut agents, &stretch);
+    pedestrians(&mut rng, &mut agents, &stretch);
+    agents.agents
+}
+
+/// The stretch of street the traffic of a sequence is placed along, and for how long.
+struct Stretch {
+    /// The route's length, metres.
+    len: f32,
+    /// The lane width, metres.
+    lane: f32,
+    /// Seconds the frames span.
+    duration: f32,
+}
+
+/// The agents of a sequence so far, and where their ids and shapes come from.
+struct Agents<'a> {
+    /// The dataset seed.
+    seed: u64,
+    /// The sequence.
+    sequence: u32,
+    /// The sequence's instance ids.
+    inst: &'a mut Instances,
+    /// The agents.
+    agents: Vec<Agent>,
+}
+
+impl Agents<'_> {
+    /// Adds an agent with the next instance id and a shape keyed by its index (and a draw
+    /// from `rng`, after those that placed it).
+    fn push(&mut self, rng: &mut SynthRng, kind: AgentKind, motion: Motion, lateral: Lateral) {
+        let id = self.agents.len() as u64;
+        self.agents.push(Agent {
             kind,
             motion,
             lateral,
-            instance: inst.next_id(),
-            shape_key: key(seed, sequence, id, Purpose::Traffic) ^ u64::from(rng.random::<u32>()),
+            instance: self.inst.next_id(),
+            shape_key: key(self.seed, self.sequence, id, Purpose::Traffic)
+                ^ u64::from(rng.random::<u32>()),
         });
-    };
-    // Oncoming vehicles, passing the ego during the sequence.
+    }
+}
+
+/// Oncoming vehicles (one per 35 m of route), passing the ego during the sequence.
+fn oncoming_vehicles(rng: &mut SynthRng, agents: &mut Agents<'_>, stretch: &Stretch) {
+    let (len, lane, duration) = (stretch.len, stretch.lane, stretch.duration);
     for _ in 0..(len / 35.0) as usize {
-        let speed = -uniform(&mut rng, 6.0, 14.0);
-        let s0 = uniform(&mut rng, 0.0, len - speed * duration);
-        let kind = vehicle_kind(&mut rng);
-        push(
-            &mut rng,
+        let speed = -uniform(rng, 6.0, 14.0);
+        let s0 = uniform(rng, 0.0, len - speed * duration);
+        let kind = vehicle_kind(rng);
+        agents.push(
+            rng,
             kind,
             Motion::Free { s0, speed },
             Lateral::Lane(lane * 0.5),
         );
     }
-    // Vehicles driving with the ego, ahead and behind.
-    for gap in [
-        uniform(&mut rng, 12.0, 35.0),
-        -uniform(&mut rng, 10.0, 30.0),
-    ] {
-        if chance(&mut rng, 0.6) {
-            let kind = vehicle_kind(&mut rng);
-            push(
-                &mut rng,
+}
+
+/// Vehicles driving with the ego, one ahead and one behind, each with probability 0.6.
+fn convoy_vehicles(rng: &mut SynthRng, agents: &mut Agents<'_>, stretch: &Stretch) {
+    for gap in [uniform(rng, 12.0, 35.0), -uniform(rng, 10.0, 30.0)] {
+        if chance(rng, 0.6) {
+            let kind = vehicle_kind(rng);
+            agents.push(
+                rng,
                 kind,
                 Motion::Convoy { gap },
-                Lateral::Lane(-lane * 0.5),
+                Lateral::Lane(-stretch.lane * 0.5),
             );
         }
     }
-    // Bicyclists at the curb in both directions.
+}
+
+/// Bicyclists at the curb in both directions (one per 220 m of route, and one more).
+fn bicyclists(rng: &mut SynthRng, agents: &mut Agents<'_>, stretch: &Stretch) {
+    let (len, duration) = (stretch.len, stretch.duration);
     for _ in 0..(len / 220.0) as usize + 1 {
-        let with_route = chance(&mut rng, 0.6);
-        let v = uniform(&mut rng, 3.0, 6.5);
+        let with_route = chance(rng, 0.6);
+        let v = uniform(rng, 3.0, 6.5);
         let (speed, side) = if with_route { (v, -1.0) } else { (-v, 1.0) };
         let s0 = uniform(
-            &mut rng,
+            rng,
             -speed.max(0.0) * duration,
             len - speed.min(0.0) * duration,
         );
-        push(
-            &mut rng,
+        agents.push(
+            rng,
             AgentKind::Bicyclist,
             Motion::Free { s0, speed },
             Lateral::Curb(side),
         );
     }
-    // Motorcyclists in the lanes.
+}
+
+/// Motorcyclists in the lanes (one per 300 m of route, and one more): oncoming, or keeping a
+/// gap ahead of or behind the ego.
+fn motorcyclists(rng: &mut SynthRng, agents: &mut Agents<'_>, stretch: &Stretch) {
+    let (len, lane, duration) = (stretch.len, stretch.lane, stretch.duration);
     for _ in 0..(len / 300.0) as usize + 1 {
-        let oncoming = chance(&mut rng, 0.6);
-        let v = uniform(&mut rng, 7.0, 15.0);
+        let oncoming = chance(rng, 0.6);
+        let v = uniform(rng, 7.0, 15.0);
         if oncoming {
-            let s0 = uniform(&mut rng, 0.0, len + v * duration);
-            let l = lane * 0.5 + uniform(&mut rng, -0.4, 0.4);
-            push(
-                &mut rng,
+            let s0 = uniform(rng, 0.0, len + v * duration);
+            let l = lane * 0.5 + uniform(rng, -0.4, 0.4);
+            agents.push(
+                rng,
                 AgentKind::Motorcyclist,
                 Motion::Free { s0, speed: -v },
                 Lateral::Lane(l),
             );
         } else {
-            let gap =
-                uniform(&mut rng, 40.0, 70.0) * if chance(&mut rng, 0.5) { 1.0 } else { -1.0 };
-            push(
-                &mut rng,
+            let gap = uniform(rng, 40.0, 70.0) * if chance(rng, 0.5) { 1.0 } else { -1.0 };
+            agents.push(
+                rng,
                 AgentKind::Motorcyclist,
                 Motion::Convoy { gap },
                 Lateral::Lane(-lane * 0.5),
             );
         }
     }
-    // Pedestrians on both sidewalks.
+}
+
+/// Pedestrians walking on both sidewalks (one per 40 m of route).
+fn pedestrians(rng: &mut SynthRng, agents: &mut Agents<'_>, stretch: &Stretch) {
+    let len = stretch.len;
     for _ in 0..(len / 40.0) as usize {
-        let v = uniform(&mut rng, 0.8, 1.6) * if chance(&mut rng, 0.5) { 1.0 } else { -1.0 };
-        let s0 = uniform(&mut rng, 0.0, len);
-        let side = if chance(&mut rng, 0.5) { 1.0 } else { -1.0 };
-        let d = uniform(&mut rng, 0.6, 1.6);
-        push(
-            &mut rng,
+        let v = uniform(rng, 0.8, 1.6) * if chance(rng, 0.5) { 1.0 } else { -1.0 };
+        let s0 = uniform(rng, 0.0, len);
+        let side = if chance(rng, 0.5) { 1.0 } else { -1.0 };
+        let d = uniform(rng, 0.6, 1.6);
+        agents.push(
+            rng,
             AgentKind::Pedestrian,
             Motion::Free { s0, speed: v },
             Lateral::Sidewalk(side, d),
         );
     }
-    agents
 }
 
 fn street_of<'a>(grid: &'a StreetGrid, p: &RoutePoint) -> &'a super::streets::Street {

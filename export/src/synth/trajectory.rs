@@ -7,7 +7,7 @@
 
 use super::geometry::Vec3;
 use super::rng::{Purpose, SynthRng, pick, stream, uniform};
-use super::streets::{LINES_PER_SIDE, StreetGrid};
+use super::streets::{LINES_PER_SIDE, Street, StreetGrid};
 
 /// Which grid family a route piece runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -84,111 +84,21 @@ impl Route {
     /// longer route starts with the pieces of a shorter one.
     pub fn generate(grid: &StreetGrid, seed: u64, sequence: u32, length: f32) -> Self {
         let mut rng = stream(seed, sequence, 0, Purpose::Route);
-        let mut pieces = Vec::new();
-        let mut family = Family::AlongX;
-        let mut street = grid.origin_street();
-        let mut dir = 1.0f32;
         let first = &grid.along_y[LINES_PER_SIDE];
         let second = &grid.along_y[LINES_PER_SIDE + 1];
-        let mut c = first.pos + (second.pos - first.pos) * uniform(&mut rng, 0.2, 0.5);
-        let mut s = 0.0f32;
-        let lo = 3usize;
-        let hi_x = grid.along_x.len() - 4;
-        let hi_y = grid.along_y.len() - 4;
-        while s < length {
-            let (lines, cross) = match family {
-                Family::AlongX => (&grid.along_x, &grid.along_y),
-                Family::AlongY => (&grid.along_y, &grid.along_x),
-            };
-            let pos = lines[street].pos;
-            // The next crossing street ahead.
-            let k = if dir > 0.0 {
-                cross.partition_point(|l| l.pos <= c + 1.0)
-            } else {
-                cross.partition_point(|l| l.pos < c - 1.0).saturating_sub(1)
-            };
-            let k = k.min(cross.len() - 1);
-            let at = cross[k].pos;
-            let hi = if family == Family::AlongX { hi_y } else { hi_x };
-            let cross_hi = if family == Family::AlongX { hi_x } else { hi_y };
-            let must_turn = (dir > 0.0 && k >= hi) || (dir < 0.0 && k <= lo);
-            // Turning onto the crossing street heads along it with sign `new_dir`.
-            let choice = if must_turn {
-                1 + pick(&mut rng, &[1.0, 1.0])
-            } else {
-                pick(&mut rng, &[0.6, 0.2, 0.2])
-            };
-            if choice == 0 {
-                let heading = heading_of(family, dir);
-                pieces.push((s, (at - c).abs(), straight(family, street, pos, c, heading)));
-                s += (at - c).abs();
-                c = at;
-                continue;
-            }
-            // Left (+1) or right (-1) in the driving frame.
-            let mut turn = if choice == 1 { 1.0f32 } else { -1.0 };
-            let new_family = match family {
-                Family::AlongX => Family::AlongY,
-                Family::AlongY => Family::AlongX,
-            };
-            let mut new_dir = new_dir_of(family, dir, turn);
-            // Stay inside the grid: the street we turn onto must have room ahead.
-            let heading_ok = |nd: f32| {
-                let idx = street;
-                (nd > 0.0 && idx + 1 < cross_hi) || (nd < 0.0 && idx > lo)
-            };
-            if !heading_ok(new_dir) {
-                turn = -turn;
-                new_dir = -new_dir;
-            }
-            let hw = cross[k].half_width(0).min(lines[street].half_width(0));
-            let radius = (hw * 1.2).clamp(5.0, 9.0);
-            let heading = heading_of(family, dir);
-            let straight_len = (at - c).abs() - radius;
-            if straight_len > 0.0 {
-                pieces.push((s, straight_len, straight(family, street, pos, c, heading)));
-                s += straight_len;
-            }
-            let start = point_on(family, pos, at - dir * radius);
-            let left = (-heading.sin(), heading.cos());
-            let centre = (
-                start.0 + left.0 * radius * turn,
-                start.1 + left.1 * radius * turn,
-            );
-            let start_angle = (start.1 - centre.1).atan2(start.0 - centre.0);
-            let arc_len = radius * std::f32::consts::FRAC_PI_2;
-            pieces.push((
-                s,
-                arc_len,
-                Piece::Arc {
-                    centre,
-                    radius,
-                    start_angle,
-                    heading,
-                    turn,
-                },
-            ));
-            s += arc_len;
-            family = new_family;
-            street = k;
-            dir = new_dir;
-            c = pos + new_dir * radius;
-        }
-        // A final straight so that the route always extends past `length`.
-        let (lines, _) = match family {
-            Family::AlongX => (&grid.along_x, &grid.along_y),
-            Family::AlongY => (&grid.along_y, &grid.along_x),
+        let mut route = RouteBuilder {
+            grid,
+            pieces: Vec::new(),
+            family: Family::AlongX,
+            street: grid.origin_street(),
+            dir: 1.0,
+            c: first.pos + (second.pos - first.pos) * uniform(&mut rng, 0.2, 0.5),
+            s: 0.0,
         };
-        let heading = heading_of(family, dir);
-        pieces.push((
-            s,
-            200.0,
-            straight(family, street, lines[street].pos, c, heading),
-        ));
-        Self {
-            pieces,
-            length: s + 200.0,
+        while route.s < length {
+            route.drive_to_next_crossing(&mut rng);
         }
+        route.finish()
     }
 
     /// The route point at arc length `s` (clamped into the route).
@@ -237,6 +147,149 @@ impl Route {
     pub fn samples(&self, step: f32) -> impl Iterator<Item = RoutePoint> + '_ {
         let n = (self.length / step) as usize;
         (0..=n).map(move |i| self.at(i as f32 * step))
+    }
+}
+
+/// Streets this close to the grid's edge (by index) are not driven onto or past.
+const EDGE_STREETS: usize = 3;
+
+/// A route being laid out, piece by piece: where it ends and on which street.
+struct RouteBuilder<'a> {
+    /// The grid driven through.
+    grid: &'a StreetGrid,
+    /// The pieces so far: start arc length, length, piece.
+    pieces: Vec<(f32, f32, Piece)>,
+    /// The family of the street driven on.
+    family: Family,
+    /// Its index.
+    street: usize,
+    /// The driving direction along it: +1 or -1.
+    dir: f32,
+    /// The route's end, as a position along the street.
+    c: f32,
+    /// The route's length so far.
+    s: f32,
+}
+
+impl RouteBuilder<'_> {
+    /// The streets of the family driven on and those of the crossing family.
+    fn streets(&self) -> (&[Street], &[Street]) {
+        match self.family {
+            Family::AlongX => (&self.grid.along_x, &self.grid.along_y),
+            Family::AlongY => (&self.grid.along_y, &self.grid.along_x),
+        }
+    }
+
+    /// Drives on to the next crossing street ahead: straight through it (probability 0.6),
+    /// or turning onto it (0.2 left, 0.2 right; a turn is forced near the grid's edge).
+    fn drive_to_next_crossing(&mut self, rng: &mut SynthRng) {
+        let (lines, cross) = self.streets();
+        let pos = lines[self.street].pos;
+        let c = self.c;
+        // The next crossing street ahead.
+        let k = if self.dir > 0.0 {
+            cross.partition_point(|l| l.pos <= c + 1.0)
+        } else {
+            cross.partition_point(|l| l.pos < c - 1.0).saturating_sub(1)
+        };
+        let k = k.min(cross.len() - 1);
+        let at = cross[k].pos;
+        let hi_x = self.grid.along_x.len() - 4;
+        let hi_y = self.grid.along_y.len() - 4;
+        let hi = if self.family == Family::AlongX {
+            hi_y
+        } else {
+            hi_x
+        };
+        let cross_hi = if self.family == Family::AlongX {
+            hi_x
+        } else {
+            hi_y
+        };
+        let must_turn = (self.dir > 0.0 && k >= hi) || (self.dir < 0.0 && k <= EDGE_STREETS);
+        // Turning onto the crossing street heads along it with sign `new_dir`.
+        let choice = if must_turn {
+            1 + pick(rng, &[1.0, 1.0])
+        } else {
+            pick(rng, &[0.6, 0.2, 0.2])
+        };
+        if choice == 0 {
+            let heading = heading_of(self.family, self.dir);
+            let piece = straight(self.family, self.street, pos, self.c, heading);
+            self.pieces.push((self.s, (at - self.c).abs(), piece));
+            self.s += (at - self.c).abs();
+            self.c = at;
+        } else {
+            // Left (+1) or right (-1) in the driving frame.
+            let turn = if choice == 1 { 1.0f32 } else { -1.0 };
+            self.turn_onto(k, turn, cross_hi);
+        }
+    }
+
+    /// Turns onto crossing street `k` to the left (`turn` +1) or right (-1), the other way
+    /// where the street turned onto has no room ahead (its index range ends at `cross_hi`):
+    /// a straight up to the turn, then a quarter circle inside the intersection.
+    fn turn_onto(&mut self, k: usize, mut turn: f32, cross_hi: usize) {
+        let (lines, cross) = self.streets();
+        let pos = lines[self.street].pos;
+        let at = cross[k].pos;
+        let hw = cross[k].half_width(0).min(lines[self.street].half_width(0));
+        let new_family = match self.family {
+            Family::AlongX => Family::AlongY,
+            Family::AlongY => Family::AlongX,
+        };
+        let mut new_dir = new_dir_of(self.family, self.dir, turn);
+        // Stay inside the grid: the street we turn onto must have room ahead.
+        let street = self.street;
+        let heading_ok =
+            |nd: f32| (nd > 0.0 && street + 1 < cross_hi) || (nd < 0.0 && street > EDGE_STREETS);
+        if !heading_ok(new_dir) {
+            turn = -turn;
+            new_dir = -new_dir;
+        }
+        let radius = (hw * 1.2).clamp(5.0, 9.0);
+        let heading = heading_of(self.family, self.dir);
+        let straight_len = (at - self.c).abs() - radius;
+        if straight_len > 0.0 {
+            let piece = straight(self.family, self.street, pos, self.c, heading);
+            self.pieces.push((self.s, straight_len, piece));
+            self.s += straight_len;
+        }
+        let start = point_on(self.family, pos, at - self.dir * radius);
+        let left = (-heading.sin(), heading.cos());
+        let centre = (
+            start.0 + left.0 * radius * turn,
+            start.1 + left.1 * radius * turn,
+        );
+        let start_angle = (start.1 - centre.1).atan2(start.0 - centre.0);
+        let arc_len = radius * std::f32::consts::FRAC_PI_2;
+        let arc = Piece::Arc {
+            centre,
+            radius,
+            start_angle,
+            heading,
+            turn,
+        };
+        self.pieces.push((self.s, arc_len, arc));
+        self.s += arc_len;
+        self.family = new_family;
+        self.street = k;
+        self.dir = new_dir;
+        self.c = pos + new_dir * radius;
+    }
+
+    /// The route: the pieces with a final straight, so that it always extends 200 m past
+    /// the length asked for.
+    fn finish(mut self) -> Route {
+        let (lines, _) = self.streets();
+        let pos = lines[self.street].pos;
+        let heading = heading_of(self.family, self.dir);
+        let piece = straight(self.family, self.street, pos, self.c, heading);
+        self.pieces.push((self.s, 200.0, piece));
+        Route {
+            pieces: self.pieces,
+            length: self.s + 200.0,
+        }
     }
 }
 

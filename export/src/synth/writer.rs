@@ -10,8 +10,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use lidarseg_runtime::Point;
-use lidarseg_runtime::dataset::frame_file;
-use lidarseg_runtime::scanfile::{ScanFileError, write_atomic, write_labels, write_points};
+use lidarseg_runtime::fs::write_atomic;
+use lidarseg_runtime::scan::dataset::frame_file;
+use lidarseg_runtime::scan::file::{ScanFileError, write_labels, write_points};
 
 use super::trajectory::EgoState;
 
@@ -141,7 +142,10 @@ pub fn times_text(egos: &[EgoState]) -> String {
 pub fn write_sequence_files(dir: &Path, egos: &[EgoState]) -> Result<(), ScanFileError> {
     write_atomic(&dir.join("poses.txt"), poses_text(egos).as_bytes())?;
     write_atomic(&dir.join("calib.txt"), calib_text().as_bytes())?;
-    write_atomic(&dir.join("times.txt"), times_text(egos).as_bytes())
+    Ok(write_atomic(
+        &dir.join("times.txt"),
+        times_text(egos).as_bytes(),
+    )?)
 }
 
 /// Writes frame `index` of a sequence directory: its scan and its labels.

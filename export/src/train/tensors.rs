@@ -3,7 +3,7 @@
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
-use lidarseg_runtime::class_table::IGNORE_TARGET;
+use lidarseg_runtime::classes::table::IGNORE_TARGET;
 use lidarseg_runtime::projection::CHANNELS;
 
 use crate::dataset::loader::Batch;

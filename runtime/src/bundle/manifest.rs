@@ -5,9 +5,9 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::class_table::ClassTable;
+use crate::classes::table::ClassTable;
 use crate::projection::{CHANNEL_NAMES, Normalization};
-use crate::sensor::SensorConfig;
+use crate::scan::sensor::SensorConfig;
 
 /// The manifest format this runtime reads and export writes.
 pub const FORMAT_VERSION: u32 = 1;

@@ -146,6 +146,15 @@ impl Manifest {
     /// Checks every value the schema alone cannot: the sensor, the input channels, the
     /// class table, the network shapes against the sensor and each other, the file names.
     pub fn validate(&self) -> Result<(), InvalidValue> {
+        self.validate_inputs()?;
+        self.validate_head()?;
+        self.validate_backbone()?;
+        self.validate_files()
+    }
+
+    /// The format version, the sensor, the input channels and their normalisation, the
+    /// class table.
+    fn validate_inputs(&self) -> Result<(), InvalidValue> {
         if self.format_version != FORMAT_VERSION {
             return Err(InvalidValue::new(
                 "format_version",
@@ -166,6 +175,12 @@ impl Manifest {
             .validate()
             .map_err(|e| InvalidValue::new(format!("input.{}", e.key), e.reason))?;
         self.classes.validate()?;
+        Ok(())
+    }
+
+    /// The head: its file name, and logits with one channel per class at the sensor's image
+    /// size.
+    fn validate_head(&self) -> Result<(), InvalidValue> {
         let image = self.sensor.image;
         check_name(&self.head.file, "head.file")?;
         check_shape(&self.head, "head")?;
@@ -189,6 +204,13 @@ impl Manifest {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// The backbone: present exactly in a full bundle, taking the sensor's image and giving
+    /// the head's input, in a file of its own.
+    fn validate_backbone(&self) -> Result<(), InvalidValue> {
+        let image = self.sensor.image;
         match (self.bundle.kind, &self.backbone) {
             (BundleKind::Full, None) => {
                 return Err(InvalidValue::new(
@@ -233,6 +255,11 @@ impl Manifest {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// The file table: safe names with lower-case sha256 hashes, one for every network file.
+    fn validate_files(&self) -> Result<(), InvalidValue> {
         for (name, hash) in &self.files {
             check_name(name, &format!("files.\"{name}\""))?;
             if hash.len() != 64
@@ -301,7 +328,7 @@ fn read(dir: &Path, file: &str) -> Result<Vec<u8>, BundleError> {
 }
 
 /// Reads the bundle at `dir`, validates its manifest and checks every listed file against
-/// its hash. Networks are not loaded yet (see [`super::load::load_full`]).
+/// its hash. Networks are not loaded yet (see [`crate::engine::load::load_full`]).
 pub fn verify(dir: &Path) -> Result<VerifiedBundle, BundleError> {
     let text = read(dir, MANIFEST_FILE)?;
     let text = String::from_utf8(text).map_err(|e| BundleError::Manifest {

@@ -12,14 +12,14 @@ use std::time::{Duration, Instant};
 
 use tract_onnx::prelude::*;
 
-use crate::bundle::load::{LoadedBundle, LoadedHead};
 use crate::bundle::manifest::{Manifest, NetworkSpec};
 use crate::classes::TrainId;
-use crate::fork::{Fork, Helper};
-use crate::knn::KnnRefiner;
-use crate::point::Point;
+use crate::engine::load::{LoadedBundle, LoadedHead};
+use crate::projection::knn::KnnRefiner;
+use crate::projection::unprojection::{LabelScratch, label_points};
 use crate::projection::{CHANNELS, ProjectionError, ProjectionStats, RangeProjector};
-use crate::unprojection::{LabelScratch, label_points};
+use crate::scan::point::Point;
+use crate::threads::fork::{Fork, Helper};
 
 use super::network::{Network, NetworkError};
 

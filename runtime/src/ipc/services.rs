@@ -6,10 +6,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
-use crate::point::Point;
+use crate::scan::point::Point;
 
-use super::control::{ControlRequest, ControlResponse};
-use super::wire::{ClassesMessage, LabelsHeader, ScanHeader};
+use super::wire::{ClassesMessage, ControlRequest, ControlResponse, LabelsHeader, ScanHeader};
 
 /// The `scans` service.
 pub type ScanService = PortFactory<ipc::Service, [Point], ScanHeader>;

@@ -12,7 +12,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
-use crate::point::Point;
+use crate::scan::point::Point;
 
 use super::services::{self, IpcError, ServiceNames, now_ns, port_error};
 use super::wire::{ClassesMessage, LabelsHeader, ScanHeader};

@@ -13,7 +13,7 @@
 //! | `P/labels`         | publish-subscribe| `[u8]` slice     | [`LabelsHeader`] | `u8`, `lidarseg::LabelsHeader` |
 //! | `P/labels/event`   | event            | —                | —                | — |
 //! | `P/classes`        | publish-subscribe| [`ClassesMessage`] | none           | `lidarseg::ClassesMessage` |
-//! | `P/control`        | request-response | [`ControlRequest`](super::control::ControlRequest) | [`ControlResponse`](super::control::ControlResponse) | `lidarseg::ControlRequest`, `lidarseg::ControlResponse` |
+//! | `P/control`        | request-response | [`ControlRequest`] | [`ControlResponse`] | `lidarseg::ControlRequest`, `lidarseg::ControlResponse` |
 //! | `P/control/event`  | event            | —                | —                | — |
 //!
 //! A client that sends scans: open `P/scans` with `subscriber_max_buffer_size(1)`,
@@ -22,7 +22,10 @@
 //! A client that reads labels: subscribe to `P/labels` and wait on `P/labels/event`; each
 //! labels message has exactly `point_count` labels, one train id per point of the scan with
 //! the same `sequence`, in the scan's point order. `P/classes` keeps the last class table
-//! (history 1) so a late joiner can name the train ids.
+//! (history 1) so a late joiner can name the train ids. On `P/control` a client sends one
+//! [`ControlRequest`] and `notify()`s `P/control/event`; the runtime answers each request
+//! exactly once with a [`ControlResponse`] (`load` and `rollback` when the new model serves or
+//! with the reason it does not, `status` at once).
 //!
 //! C layout of the headers (sizes are checked by the tests below):
 //! ```c
@@ -35,9 +38,12 @@
 //!                       uint8_t bundle_id[32]; };                           /* 104 bytes */
 //! ```
 
+use std::time::Duration;
+
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::class_table::{ChannelRole, ClassTable};
+use crate::classes::table::{ChannelRole, ClassTable};
+use crate::stats::Histogram;
 
 /// Header of one scan on `P/scans`; the payload is `point_count` [`Point`](crate::Point)s.
 #[repr(C)]
@@ -238,6 +244,189 @@ impl ClassesMessage {
     }
 }
 
+/// Codes of [`ControlRequest::command`].
+pub mod command {
+    /// Report the served bundle, class table, counters and latency.
+    pub const STATUS: u32 = 0;
+    /// Load the bundle at [`ControlRequest::path`](super::ControlRequest::path), relative to
+    /// the runtime's bundle root.
+    pub const LOAD: u32 = 1;
+    /// Go back to the bundle served before the last swap.
+    pub const ROLLBACK: u32 = 2;
+}
+
+/// Codes of [`ControlResponse::answer`].
+pub mod answer {
+    /// Done: the requested model serves (or the status is attached).
+    pub const OK: u32 = 0;
+    /// Refused: `message` says why; the served model is unchanged.
+    pub const REFUSED: u32 = 1;
+    /// Another load or rollback is in progress; ask again when it is answered.
+    pub const BUSY: u32 = 2;
+    /// Not a known command, or a path that is not UTF-8.
+    pub const BAD_REQUEST: u32 = 3;
+}
+
+/// Capacity of [`ControlRequest::path`] and [`ControlResponse::bundle_dir`].
+pub const PATH_BYTES: usize = 256;
+/// Capacity of [`ControlResponse::message`].
+pub const MESSAGE_BYTES: usize = 512;
+/// Capacity of [`ControlResponse::backbone_id`] (a sha256 in hex).
+pub const BACKBONE_ID_BYTES: usize = 64;
+
+/// One request on `P/control`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("lidarseg::ControlRequest")]
+pub struct ControlRequest {
+    /// A [`command`] code.
+    pub command: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// For `load`: the bundle directory, relative to the bundle root (or absolute inside it),
+    /// UTF-8, NUL-padded.
+    pub path: [u8; PATH_BYTES],
+}
+
+impl ControlRequest {
+    /// A `status` request.
+    pub fn status() -> Self {
+        Self::with(command::STATUS, "")
+    }
+
+    /// A `load` request for `path`; `None` when the path does not fit [`PATH_BYTES`].
+    pub fn load(path: &str) -> Option<Self> {
+        (path.len() <= PATH_BYTES).then(|| Self::with(command::LOAD, path))
+    }
+
+    /// A `rollback` request.
+    pub fn rollback() -> Self {
+        Self::with(command::ROLLBACK, "")
+    }
+
+    fn with(command: u32, path: &str) -> Self {
+        Self {
+            command,
+            reserved: 0,
+            path: fixed_str(path),
+        }
+    }
+}
+
+/// Percentiles of one latency histogram, in nanoseconds.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("lidarseg::LatencySummary")]
+pub struct LatencySummary {
+    /// Observations.
+    pub count: u64,
+    /// Median.
+    pub p50_ns: u64,
+    /// 90th percentile.
+    pub p90_ns: u64,
+    /// 99th percentile.
+    pub p99_ns: u64,
+    /// Largest.
+    pub max_ns: u64,
+}
+
+impl LatencySummary {
+    /// The summary of `h`.
+    pub fn of(h: &Histogram) -> Self {
+        let ns = |d: Duration| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
+        Self {
+            count: h.count(),
+            p50_ns: ns(h.quantile(0.5)),
+            p90_ns: ns(h.quantile(0.9)),
+            p99_ns: ns(h.quantile(0.99)),
+            max_ns: ns(h.max()),
+        }
+    }
+}
+
+/// The runtime's answer on `P/control`: the outcome, and the state after it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("lidarseg::ControlResponse")]
+pub struct ControlResponse {
+    /// An [`answer`] code.
+    pub answer: u32,
+    /// Swaps (loads and rollbacks) applied since the runtime started.
+    pub swaps: u32,
+    /// Why a request was refused, or what was done; UTF-8, NUL-padded.
+    pub message: [u8; MESSAGE_BYTES],
+    /// Directory of the bundle served now; UTF-8, NUL-padded.
+    pub bundle_dir: [u8; PATH_BYTES],
+    /// sha256 of the backbone served now.
+    pub backbone_id: [u8; BACKBONE_ID_BYTES],
+    /// Scans taken from `P/scans`.
+    pub received: u64,
+    /// Labels messages published.
+    pub published: u64,
+    /// Scans overwritten before they were processed.
+    pub dropped: u64,
+    /// Scans answered with an error flag.
+    pub errors: u64,
+    /// Labels published after the budget.
+    pub late: u64,
+    /// Processing time per scan (receive to publish).
+    pub total: LatencySummary,
+    /// Scan age at publication (labels handed over minus the scan's timestamp).
+    pub end_to_end: LatencySummary,
+    /// Verifying, building and warming the model of the last swap, nanoseconds (0 before any).
+    pub last_load_ns: u64,
+    /// The class table served now, with the bundle id and version.
+    pub classes: ClassesMessage,
+}
+
+impl Default for ControlResponse {
+    fn default() -> Self {
+        Self {
+            answer: answer::OK,
+            swaps: 0,
+            message: [0; MESSAGE_BYTES],
+            bundle_dir: [0; PATH_BYTES],
+            backbone_id: [0; BACKBONE_ID_BYTES],
+            received: 0,
+            published: 0,
+            dropped: 0,
+            errors: 0,
+            late: 0,
+            total: LatencySummary::default(),
+            end_to_end: LatencySummary::default(),
+            last_load_ns: 0,
+            classes: ClassesMessage::default(),
+        }
+    }
+}
+
+impl ControlResponse {
+    /// Whether the request was carried out.
+    pub fn is_ok(&self) -> bool {
+        self.answer == answer::OK
+    }
+
+    /// The message text.
+    pub fn message(&self) -> String {
+        read_fixed_str(&self.message)
+    }
+
+    /// The served bundle's id.
+    pub fn bundle_id(&self) -> String {
+        read_fixed_str(&self.classes.bundle_id)
+    }
+
+    /// The served bundle's directory.
+    pub fn bundle_dir(&self) -> String {
+        read_fixed_str(&self.bundle_dir)
+    }
+
+    /// The served backbone's id.
+    pub fn backbone_id(&self) -> String {
+        read_fixed_str(&self.backbone_id)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -284,5 +473,31 @@ mod tests {
         );
         assert_eq!(last.role, 2);
         assert_eq!(msg.classes[table.len()], WireClass::default());
+    }
+
+    #[test]
+    fn layouts_are_fixed() {
+        assert_eq!(size_of::<ControlRequest>(), 8 + PATH_BYTES);
+        assert_eq!(size_of::<LatencySummary>(), 40);
+        assert_eq!(align_of::<ControlResponse>(), 8);
+        assert_eq!(
+            size_of::<ControlResponse>(),
+            8 + MESSAGE_BYTES
+                + PATH_BYTES
+                + BACKBONE_ID_BYTES
+                + 5 * 8
+                + 2 * 40
+                + 8
+                + size_of::<ClassesMessage>()
+        );
+    }
+
+    #[test]
+    fn requests_carry_their_path_or_refuse_long_ones() {
+        let r = ControlRequest::load("tuned-v2").unwrap();
+        assert_eq!(r.command, command::LOAD);
+        assert_eq!(read_fixed_str(&r.path), "tuned-v2");
+        assert!(ControlRequest::load(&"x".repeat(PATH_BYTES + 1)).is_none());
+        assert_eq!(ControlRequest::rollback().command, command::ROLLBACK);
     }
 }

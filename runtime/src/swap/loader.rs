@@ -11,14 +11,14 @@ use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::bundle::load::{LoadedBundle, load_full, load_head};
 use crate::bundle::manifest::{BundleKind, Manifest};
 use crate::bundle::root::BundleRoot;
 use crate::bundle::verify::verify;
 use crate::classes::TrainId;
+use crate::engine::load::{LoadedBundle, load_full, load_head};
 use crate::engine::segmenter::{ReadyHead, Segmenter, warm_networks};
-use crate::knn::KnnRefiner;
-use crate::realtime::lower_current_thread_priority;
+use crate::projection::knn::KnnRefiner;
+use crate::threads::realtime::lower_current_thread_priority;
 
 use super::{Model, SwapError};
 

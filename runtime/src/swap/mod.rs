@@ -10,10 +10,10 @@
 
 use std::path::PathBuf;
 
-use crate::bundle::load::LoadError;
 use crate::bundle::manifest::Manifest;
 use crate::bundle::root::RootError;
 use crate::bundle::verify::BundleError;
+use crate::engine::load::LoadError;
 use crate::engine::segmenter::{ReadyHead, SegmentError, Segmenter};
 
 pub mod loader;

@@ -9,11 +9,11 @@ use tract_onnx::prelude::Tensor as TractTensor;
 
 use lidarseg_export::model::{Head, ModelConfig, SegmentationModel};
 use lidarseg_runtime::bundle::hash::sha256_hex;
-use lidarseg_runtime::bundle::load::{load_full, load_head};
 use lidarseg_runtime::bundle::manifest::BundleKind;
 use lidarseg_runtime::bundle::verify::verify;
-use lidarseg_runtime::bundle::{OpenError, open_full};
-use lidarseg_runtime::class_table::ClassTable;
+use lidarseg_runtime::classes::table::ClassTable;
+use lidarseg_runtime::engine::load::{OpenError, open_full};
+use lidarseg_runtime::engine::load::{load_full, load_head};
 use lidarseg_tests::{
     H, W, dataset_classes, tiny_base_bundle, tiny_meta, trained_tiny, write_tiny_bundle,
 };

@@ -11,8 +11,9 @@ use lidarseg_export::fewshot::config::FewShotConfig;
 use lidarseg_export::fewshot::finetune::{FineTune, FineTuneError, finetune};
 use lidarseg_export::fewshot::method::{METHODS, Method};
 use lidarseg_export::fewshot::shots::ShotSelection;
+use lidarseg_export::run::checkpoint::SavedRun;
+use lidarseg_export::run::dir::read_toml;
 use lidarseg_export::train::base::train_base;
-use lidarseg_export::train::checkpoint::{SavedRun, read_toml};
 use lidarseg_runtime::bundle::manifest::BundleKind;
 
 use super::train_base::{Recorder, config, tiny_dataset};

@@ -6,11 +6,11 @@ use std::sync::Arc;
 
 use lidarseg_export::dataset::focus::FocusConfig;
 use lidarseg_export::dataset::loader::{Batch, EpochBatches, LoaderConfig, SampleSource};
-use lidarseg_runtime::class_table::{ClassTable, TargetPolicy};
 use lidarseg_runtime::classes::SplitName;
-use lidarseg_runtime::dataset::{Dataset, Frame};
+use lidarseg_runtime::classes::table::{ClassTable, TargetPolicy};
 use lidarseg_runtime::projection::Normalization;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::dataset::{Dataset, Frame};
+use lidarseg_runtime::scan::sensor::SensorConfig;
 use lidarseg_tests::dataset_classes;
 
 use super::train_base::tiny_dataset;

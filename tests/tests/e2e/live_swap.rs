@@ -15,11 +15,12 @@ use burn::tensor::Device;
 use lidarseg_export::bundle::deploy::{DeployOptions, deploy};
 use lidarseg_export::model::{Head, ModelConfig, SegmentationModel};
 use lidarseg_runtime::bundle::manifest::BundleKind;
-use lidarseg_runtime::class_table::ClassTable;
-use lidarseg_runtime::ipc::control::{ControlClient, ControlRequest, ControlResponse, answer};
+use lidarseg_runtime::classes::table::ClassTable;
+use lidarseg_runtime::ipc::control::ControlClient;
 use lidarseg_runtime::ipc::services::ServiceNames;
 use lidarseg_runtime::ipc::vehicle::{LabelsReceiver, ScanSender};
-use lidarseg_runtime::street::street_scan;
+use lidarseg_runtime::ipc::wire::{ControlRequest, ControlResponse, answer};
+use lidarseg_runtime::tools::street::street_scan;
 use lidarseg_tests::{
     dataset_classes, repo, tiny_base_bundle, tiny_meta, tiny_sensor, trained_tiny,
     write_tiny_bundle,

@@ -1,16 +1,18 @@
 //! The runtime's scan-to-labels path on a real bundle: the [`Segmenter`]'s labels equal an
 //! independent computation (burn's forward of the same model, argmax, unprojection), and a
-//! scan it cannot take is an error after which it keeps serving.
+//! scan it cannot take is an error after which it keeps serving, and any scan at all — NaN,
+//! infinite, zero-range or out-of-view points among ordinary ones — gets one label per point.
 
 use burn::tensor::{Device, Tensor, TensorData};
+use proptest::prelude::*;
 
 use lidarseg_runtime::Point;
-use lidarseg_runtime::bundle::open_full;
-use lidarseg_runtime::class_table::{ClassTable, IGNORE_TARGET};
+use lidarseg_runtime::classes::table::{ClassTable, IGNORE_TARGET};
+use lidarseg_runtime::engine::load::open_full;
 use lidarseg_runtime::engine::segmenter::{SegmentError, Segmenter};
+use lidarseg_runtime::projection::unprojection::unproject;
 use lidarseg_runtime::projection::{CHANNELS, RangeProjector};
-use lidarseg_runtime::unprojection::unproject;
-use lidarseg_tests::{H, W, dataset_classes, tiny_base_bundle, tiny_meta};
+use lidarseg_tests::{H, W, dataset_classes, hostile_scan, scratch_base_bundle, tiny_meta};
 
 /// `n` points spread over the VLP-16's field of view, 2-60 m away, deterministic.
 fn scan(n: usize, seed: u64) -> Vec<Point> {
@@ -38,8 +40,7 @@ fn scan(n: usize, seed: u64) -> Vec<Point> {
 
 #[test]
 fn labels_equal_burns_forward_through_the_same_projection() {
-    let dir = tempfile::tempdir().unwrap();
-    let (model, bundle) = tiny_base_bundle(dir.path());
+    let (_dir, model, bundle) = scratch_base_bundle();
     let classes = dataset_classes();
     let ignore = classes.ignore_id();
     let mut segmenter = Segmenter::new(open_full(&bundle, 1).unwrap(), None, ignore, true).unwrap();
@@ -82,8 +83,7 @@ fn labels_equal_burns_forward_through_the_same_projection() {
 
 #[test]
 fn a_scan_it_cannot_take_is_an_error_and_serving_goes_on() {
-    let dir = tempfile::tempdir().unwrap();
-    let (_, bundle) = tiny_base_bundle(dir.path());
+    let (_dir, _, bundle) = scratch_base_bundle();
     let mut segmenter = Segmenter::new(open_full(&bundle, 1).unwrap(), None, 0, false).unwrap();
     let max = segmenter.max_points();
 
@@ -107,4 +107,30 @@ fn a_scan_it_cannot_take_is_an_error_and_serving_goes_on() {
     assert_eq!(first, again, "the same scan gets the same labels");
     // An empty scan is valid: nothing to label.
     segmenter.process(&[], &mut []).unwrap();
+}
+
+#[test]
+fn any_scan_gets_one_train_id_per_point() {
+    let (_dir, _, bundle) = scratch_base_bundle();
+    let classes = dataset_classes();
+    let ignore = classes.ignore_id();
+    let segmenter = Segmenter::new(open_full(&bundle, 1).unwrap(), None, ignore, true).unwrap();
+    let labels = vec![0u8; segmenter.max_points()];
+    let num_train = u8::try_from(classes.num_train()).unwrap();
+    // proptest's body is a `Fn`: the segmenter and its label buffer are borrowed per case.
+    let state = std::cell::RefCell::new((segmenter, labels));
+    proptest!(ProptestConfig::with_cases(48), |(points in hostile_scan(4000))| {
+        let (segmenter, labels) = &mut *state.borrow_mut();
+        let outcome = segmenter.process(&points, &mut labels[..points.len()]).unwrap();
+        prop_assert_eq!(outcome.projection.points, points.len());
+        prop_assert!(outcome.projection.visible <= points.len());
+        for (i, p) in points.iter().enumerate() {
+            let label = labels[i];
+            prop_assert!(label < num_train, "point {} got label {}", i, label);
+            let finite = [p.x, p.y, p.z, p.remission].iter().all(|v| v.is_finite());
+            if !finite {
+                prop_assert_eq!(label, ignore, "non-finite point {} ({:?}) was labelled", i, p);
+            }
+        }
+    });
 }

@@ -9,10 +9,10 @@ use std::path::{Path, PathBuf};
 use lidarseg_export::stats;
 use lidarseg_export::synth::{self, SynthConfig, SynthError};
 use lidarseg_runtime::classes::{DatasetClasses, SplitName};
-use lidarseg_runtime::dataset::Dataset;
-use lidarseg_runtime::render::{RenderOptions, render_scan};
-use lidarseg_runtime::scanfile::ScanReader;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::dataset::Dataset;
+use lidarseg_runtime::scan::file::ScanReader;
+use lidarseg_runtime::scan::sensor::SensorConfig;
+use lidarseg_runtime::tools::render::{RenderOptions, render_scan};
 
 fn config_path(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)

@@ -5,13 +5,15 @@
 use std::path::{Path, PathBuf};
 
 use lidarseg_export::bundle::run::{ExportOptions, export_run};
+use lidarseg_export::eval::run::evaluate_run;
+use lidarseg_export::run::config::TrainConfig;
+use lidarseg_export::run::dir::EpochRecord;
 use lidarseg_export::synth::{SynthConfig, generate};
-use lidarseg_export::train::base::{EpochRecord, TrainObserver, train_base};
-use lidarseg_export::train::config::TrainConfig;
-use lidarseg_export::train::evaluate::evaluate_run;
+use lidarseg_export::train::base::train_base;
+use lidarseg_export::train::steps::TrainObserver;
 use lidarseg_runtime::bundle::manifest::BundleKind;
 use lidarseg_runtime::classes::SplitName;
-use lidarseg_runtime::sensor::SensorConfig;
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -140,15 +142,9 @@ fn tiny_base_training_learns_checkpoints_resumes_and_evaluates() {
     );
 
     // Evaluating the saved run works end to end.
-    let reloaded = evaluate_run(
-        &run,
-        &data,
-        SplitName::Valid,
-        true,
-        &mut Recorder::default(),
-    )
-    .unwrap()
-    .scores;
+    let reloaded = evaluate_run(&run, &data, SplitName::Valid, true, &mut |_, _| {})
+        .unwrap()
+        .scores;
     assert_eq!(reloaded.points, summary.scores.points);
     for file in [
         "config.toml",
@@ -180,15 +176,9 @@ fn reloaded_checkpoint_reproduces_the_trained_model() {
         &mut Recorder::default(),
     )
     .unwrap();
-    let reloaded = evaluate_run(
-        &run,
-        &data,
-        SplitName::Valid,
-        true,
-        &mut Recorder::default(),
-    )
-    .unwrap()
-    .scores;
+    let reloaded = evaluate_run(&run, &data, SplitName::Valid, true, &mut |_, _| {})
+        .unwrap()
+        .scores;
     assert_eq!(reloaded, summary.scores);
 
     // The run exports as a bundle the runtime serves, carrying the run's scores.
@@ -202,7 +192,7 @@ fn reloaded_checkpoint_reproduces_the_trained_model() {
     assert_eq!(manifest.bundle.id, "run");
     // Through eval.json (serde_json parses floats to within an ulp) into the manifest.
     assert!((manifest.training.metrics["miou_base"] - summary.scores.miou_base).abs() < 1e-9);
-    let loaded = lidarseg_runtime::bundle::open_full(&bundle, 1).unwrap();
+    let loaded = lidarseg_runtime::engine::load::open_full(&bundle, 1).unwrap();
     assert_eq!(loaded.head.output_shape(), &[1, 16, 16, 256]);
     let err = export_run(&run, &bundle, &options).unwrap_err();
     assert!(err.to_string().contains("already exists"), "{err}");

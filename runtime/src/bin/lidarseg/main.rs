@@ -1,22 +1,19 @@
 //! `lidarseg`: the on-vehicle segmentation runtime.
 //!
 //! A thin binary over the `lidarseg_runtime` library: arguments are parsed here, validated
-//! into the library's typed configs, and handed over; each subcommand has its own module.
+//! into the library's typed configs, and handed over; each subcommand has its own module,
+//! grouped as the runtime's own commands ([`serving`]), the vehicle side's drivers
+//! ([`vehicle`]) and the latency benchmark ([`bench`]).
 
 mod bench;
-mod bench_report;
-mod control;
-mod demo;
-mod drive;
-mod inspect;
-mod project;
-mod replay;
-mod report;
-mod scans;
-mod serve;
-mod swap_bench;
+mod serving;
+mod table;
+mod vehicle;
 
 use clap::{Parser, Subcommand};
+
+use serving::{control, inspect, project, serve};
+use vehicle::{demo, replay};
 
 /// Few-shot LiDAR semantic segmentation on the vehicle.
 #[derive(Debug, Parser)]

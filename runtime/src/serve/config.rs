@@ -1,0 +1,125 @@
+//! [`RuntimeConfig`]: `configs/runtime.toml`, how the on-vehicle runtime serves.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ConfigError, InvalidValue, read_toml};
+use crate::projection::knn::{KnnConfig, KnnScope};
+use crate::threads::realtime::RealtimeConfig;
+
+/// kNN refinement settings: on or off, and its parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KnnSettings {
+    /// Whether labels are refined by kNN (otherwise plain unprojection).
+    pub enabled: bool,
+    /// Window side S.
+    pub window: usize,
+    /// Neighbours that vote.
+    pub k: usize,
+    /// Gaussian sigma over the window, pixels.
+    pub sigma: f32,
+    /// Neighbours farther than this (metres) do not vote.
+    pub cutoff_m: f32,
+    /// `all` points (SalsaNext) or only `occluded` ones.
+    pub scope: KnnScope,
+}
+
+impl KnnSettings {
+    /// The kNN parameters, when enabled.
+    pub fn config(&self) -> Option<KnnConfig> {
+        self.enabled.then_some(KnnConfig {
+            window: self.window,
+            k: self.k,
+            sigma: self.sigma,
+            cutoff_m: self.cutoff_m,
+            scope: self.scope,
+        })
+    }
+}
+
+/// How the runtime serves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Service name prefix.
+    pub prefix: String,
+    /// tract threads per network.
+    pub threads: usize,
+    /// Whether a helper thread takes half of our own per-scan stages (projection, argmax,
+    /// kNN): the second core, which tract barely uses for this model.
+    pub helper_thread: bool,
+    /// Silence (milliseconds without a scan) after which dead nodes are cleaned up.
+    pub silence_ms: u64,
+    /// The dataset classes file.
+    pub classes: PathBuf,
+    /// The only directory `load` requests may take bundles from (created at start when
+    /// missing); `lidarseg-export deploy` copies bundles into it.
+    pub bundle_root: PathBuf,
+    /// kNN refinement.
+    pub knn: KnnSettings,
+    /// Real-time placement of the serving thread (all keys optional; absent = off).
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+}
+
+impl RuntimeConfig {
+    /// Loads and validates the config at `path`.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let config: Self = read_toml(path)?;
+        config.validate().map_err(|e| e.in_file(path))?;
+        Ok(config)
+    }
+
+    /// Checks every key.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        if self.prefix.is_empty() || self.prefix.len() > 200 {
+            return Err(InvalidValue::new(
+                "prefix",
+                format!("`{}` must be 1 to 200 characters", self.prefix),
+            ));
+        }
+        if !(1..=16).contains(&self.threads) {
+            return Err(InvalidValue::new(
+                "threads",
+                format!("{} is not in 1..=16", self.threads),
+            ));
+        }
+        if self.bundle_root.as_os_str().is_empty() {
+            return Err(InvalidValue::new("bundle_root", "must name a directory"));
+        }
+        if self.silence_ms == 0 {
+            return Err(InvalidValue::new("silence_ms", "must be positive"));
+        }
+        if let Some(knn) = self.knn.config() {
+            knn.validate()?;
+        }
+        self.realtime.validate()?;
+        Ok(())
+    }
+
+    /// The silence period.
+    pub fn silence(&self) -> Duration {
+        Duration::from_millis(self.silence_ms)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_repository_config_loads_and_bad_values_name_their_key() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/runtime.toml");
+        let config = RuntimeConfig::load(&path).unwrap();
+        assert_eq!(config.prefix, "lidarseg");
+        let mut bad = config.clone();
+        bad.threads = 0;
+        assert_eq!(bad.validate().unwrap_err().key, "threads");
+        let mut bad = config;
+        bad.knn.window = 4;
+        assert_eq!(bad.validate().unwrap_err().key, "knn.window");
+    }
+}
