@@ -1,6 +1,6 @@
 //! Latency regression tests: `lidarseg bench` in a short mode, asserting only what does not
 //! depend on the machine's speed — every processed scan was the newest available (no
-//! queueing), our own stages stay under 10% of the networks' time in the same run, their
+//! queueing), our own stages stay under 15% of the networks' time in the same run, their
 //! p99 stays within twice their p50, and `--compare` fails naming the figure that
 //! regressed. One test function, so that no other test of this binary runs beside the timed
 //! runs. (Zero allocations on the hot path: `hot_path_alloc.rs`.)
@@ -9,6 +9,12 @@
 //! machines the host's noise alone spreads every part over 1.5 at times (measured over 120
 //! scans: tract 1.2-1.6, our stages 1.2-1.9 with the helper thread and 1.2-1.8 without).
 //! A stall of our own code (a lock, a page fault, a wake-up per scan) still breaks 2.
+//!
+//! The share bound is 15%: the ratio moves with how fast tract runs on the machine against
+//! our scalar stages. With the default bundle's networks at 80 ms the fastest own stages were
+//! 8.9% of them; on the same 2-core machine on a day when tract ran them in 48 ms, 10.5-10.9%,
+//! for the build of `1494365` and for today's alike (six alternating runs). A regression that
+//! doubles our stages still fails.
 
 mod common;
 
@@ -21,6 +27,8 @@ use serde_json::Value;
 
 /// The most our own stages' p99 may be, in multiples of their p50.
 const SPREAD: f64 = 2.0;
+/// The most our own stages' fastest scan may take, as a share of the networks' fastest.
+const SHARE: f64 = 0.15;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -85,15 +93,16 @@ fn the_default_bundle_keeps_its_latency_contract() {
         best_ratio = best_ratio.min(own_ratio);
         best_spread = best_spread.min(own_spread);
         last = Some(engine);
-        if best_ratio < 0.10 && best_spread < SPREAD {
+        if best_ratio < SHARE && best_spread < SPREAD {
             break;
         }
     }
     let engine = last.unwrap();
     assert!(
-        best_ratio < 0.10,
-        "own stages take {:.1}% of the networks' time",
-        best_ratio * 100.0
+        best_ratio < SHARE,
+        "own stages take {:.1}% of the networks' time, over {:.0}%",
+        best_ratio * 100.0,
+        SHARE * 100.0
     );
     assert!(
         best_spread < SPREAD,
