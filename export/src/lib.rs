@@ -4,7 +4,8 @@
 //! this library. Its modules, each using only those listed before it:
 //!
 //! - [`seed`]: the seed mixing every reproducible random stream is keyed by;
-//! - [`synth`]: synthetic SemanticKITTI data;
+//! - [`synth`]: synthetic SemanticKITTI data; [`import`]: other datasets' scan files in the
+//!   SemanticKITTI layout;
 //! - [`stats`]: dataset statistics (pictures of scans are the runtime library's `render`);
 //! - [`dataset`]: training samples and their background loader;
 //! - [`model`]: the SalsaNext network; [`loss`]: its losses;
@@ -20,6 +21,7 @@ pub mod bundle;
 pub mod dataset;
 pub mod eval;
 pub mod fewshot;
+pub mod import;
 pub mod loss;
 pub mod model;
 pub mod onnx;

@@ -50,6 +50,10 @@ pub struct ExportOptions {
     pub version: u32,
     /// Full bundle or head only.
     pub kind: BundleKind,
+    /// The sensor config the bundle serves, in place of the run's own: the networks are
+    /// fully convolutional, so a model trained on one sensor's range images can be exported
+    /// for another's projection (image size, field of view, remission scale).
+    pub sensor: Option<PathBuf>,
 }
 
 /// Validation scores of a run in percent, by the manifest's metric names.
@@ -85,7 +89,7 @@ pub fn export_run(
     } else {
         None
     };
-    let sensor = SensorConfig::load(&saved.config.data.sensor)?;
+    let sensor = SensorConfig::load(options.sensor.as_ref().unwrap_or(&saved.config.data.sensor))?;
     let id = options.id.clone().unwrap_or_else(|| {
         run.file_name().map_or_else(
             || "bundle".to_string(),

@@ -24,6 +24,10 @@ pub struct ExportArgs {
     /// Bundle version, carried in every labels message served with it.
     #[arg(long, default_value_t = 1)]
     version: u32,
+    /// Serve another sensor than the run was trained on (e.g. configs/sensors/hdl32.toml):
+    /// its image size, field of view and remission scale go into the manifest.
+    #[arg(long)]
+    sensor: Option<PathBuf>,
 }
 
 /// Runs `export`.
@@ -36,6 +40,7 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
         } else {
             BundleKind::Full
         },
+        sensor: args.sensor.clone(),
     };
     let manifest = export_run(&args.checkpoint, &args.out, &options).with_context(|| {
         format!(

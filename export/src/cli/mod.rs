@@ -4,8 +4,12 @@ mod deploy;
 mod eval;
 mod export;
 mod finetune;
+mod import;
+mod model_args;
+mod predict;
 mod render;
 mod reproduce;
+mod scan_bar;
 mod stats;
 mod synth;
 mod train;
@@ -24,14 +28,21 @@ pub struct Cli {
 enum Command {
     /// Generates a synthetic SemanticKITTI dataset with a simulated LiDAR.
     Synth(synth::SynthArgs),
+    /// Writes other datasets' scan files (KITTI, nuScenes) as an unlabelled sequence in the
+    /// SemanticKITTI layout.
+    Import(import::ImportArgs),
     /// Prints per-split, per-class point counts and scans containing each class.
     Stats(stats::StatsArgs),
     /// Draws one scan (range image and bird's-eye view, class colours) into a PNG.
     Render(render::RenderArgs),
     /// Trains the base model (weighted CE + Lovasz-softmax) into a run directory.
     TrainBase(train::TrainBaseArgs),
-    /// Evaluates a run's latest checkpoint point-wise on a split (per-class IoU, mIoU).
+    /// Scores a run's latest checkpoint, a bundle or saved predictions point-wise on a
+    /// split (per-class IoU, mIoU), optionally under perturbations of the scans.
     Eval(eval::EvalArgs),
+    /// Labels a split or sequences with a run's checkpoint or a bundle and writes the
+    /// predictions in the SemanticKITTI benchmark's layout (raw ids).
+    Predict(predict::PredictArgs),
     /// Adapts a base run to the novel classes from a few scans per class with one method.
     Finetune(finetune::FineTuneArgs),
     /// Runs every method at every shot count on the same shots (resumable) and writes the
@@ -48,10 +59,12 @@ enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Synth(a) => synth::run(&a),
+        Command::Import(a) => import::run(&a),
         Command::Stats(a) => stats::run(&a),
         Command::Render(a) => render::run(&a),
         Command::TrainBase(a) => train::run(&a),
         Command::Eval(a) => eval::run(&a),
+        Command::Predict(a) => predict::run(&a),
         Command::Finetune(a) => finetune::run(&a),
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Export(a) => export::run(&a),

@@ -5,4 +5,5 @@ pub mod augment;
 pub mod focus;
 pub mod loader;
 pub mod normalization;
+pub mod perturb;
 pub mod sample;

@@ -14,6 +14,7 @@ use lidarseg_runtime::scan::file::{ScanFileError, ScanReader};
 use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use super::augment::AugmentConfig;
+use super::perturb::Perturbation;
 
 /// Why a sample could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -71,6 +72,7 @@ pub struct Crop {
 /// Makes samples, reusing its buffers from frame to frame.
 #[derive(Debug)]
 pub struct SampleBuilder {
+    sensor: SensorConfig,
     projector: RangeProjector,
     reader: ScanReader,
     label_map: LabelMap,
@@ -93,6 +95,7 @@ impl SampleBuilder {
         policy: TargetPolicy,
     ) -> Self {
         Self {
+            sensor: sensor.clone(),
             projector: RangeProjector::new(sensor, norm),
             reader: ScanReader::new(),
             label_map: classes.label_map(),
@@ -133,6 +136,26 @@ impl SampleBuilder {
                 source,
             })?;
         Ok((&self.points, &self.train))
+    }
+
+    /// Reads the points of `frame` alone (for a frame without labels, e.g. of a test split);
+    /// [`Self::train_ids`] is then empty.
+    pub fn read_points(&mut self, frame: &Frame) -> Result<&[Point], SampleError> {
+        self.reader
+            .read_points(&frame.scan, self.max_points, &mut self.points)?;
+        self.train.clear();
+        Ok(&self.points)
+    }
+
+    /// The train ids of the points last read (empty after [`Self::read_points`]).
+    pub fn train_ids(&self) -> &[u8] {
+        &self.train
+    }
+
+    /// Applies `perturbation` (drawn from `key`) to the points last read, and to their train
+    /// ids where it removes points.
+    pub fn perturb(&mut self, perturbation: &Perturbation, key: u64) {
+        perturbation.apply(&self.sensor, key, &mut self.points, &mut self.train);
     }
 
     /// Projects the points last returned by [`Self::read`] (unaugmented), for evaluation;

@@ -1,27 +1,35 @@
 //! Evaluation, all of it, in one place:
 //!
 //! - [`Evaluator`] (here): per-point predictions of any per-pixel classifier over frames,
-//!   through the same unprojection (and optional kNN) the runtime uses, into a point-wise
-//!   confusion matrix;
-//! - [`predict`]: a burn model as such a classifier;
+//!   through the same unprojection (and optional kNN) the runtime uses, optionally of
+//!   scans perturbed by [`crate::dataset::perturb`], into a point-wise confusion matrix or to a caller (who may write them);
+//! - [`predict`]: a burn model as such a classifier; [`bundle`]: a bundle's networks in tract;
+//! - [`subject`]: what is scored (a run's checkpoint or a bundle) with the samples it needs;
+//! - [`saved`]: the scores of predictions written to disk in the benchmark's layout;
 //! - [`score`]: the confusion of a burn model on every n-th frame, what training validates
 //!   and a run's final evaluation scores;
 //! - [`run`]: a run's evaluation (scores, report, files) and the evaluation of a saved run's
 //!   latest checkpoint on any split.
 
+pub mod bundle;
 pub mod predict;
 pub mod run;
+pub mod saved;
 pub mod score;
+pub mod subject;
 
 pub use lidarseg_runtime::tools::metrics;
 
 use lidarseg_runtime::classes::table::ClassTable;
 use lidarseg_runtime::classes::{DatasetClasses, TrainId};
+use lidarseg_runtime::engine::load::OpenError;
 use lidarseg_runtime::projection::knn::KnnRefiner;
 use lidarseg_runtime::projection::unprojection::{LabelScratch, label_points};
 use lidarseg_runtime::scan::dataset::Frame;
+use lidarseg_runtime::scan::predictions::PredictionError;
 use lidarseg_runtime::threads::fork::Serial;
 
+use crate::dataset::perturb::Perturbation;
 use crate::dataset::sample::{SampleBuilder, SampleError};
 use crate::run::dir::CheckpointError;
 use crate::run::prepare::PrepareError;
@@ -39,6 +47,11 @@ pub trait PixelClassifier {
         out: &mut [u8],
     ) -> Result<(), String>;
 }
+
+/// What [`Evaluator::label`] hands each frame to: the frame, its ground truth (`None` for an
+/// unlabelled frame) and the predicted train id of every point.
+pub type FrameSink<'s> =
+    dyn FnMut(&Frame, Option<&[TrainId]>, &[TrainId]) -> Result<(), EvalError> + 's;
 
 /// Why an evaluation stopped.
 #[derive(Debug, thiserror::Error)]
@@ -60,6 +73,20 @@ pub enum EvalError {
     /// The run's config does not fit the dataset it is evaluated on.
     #[error(transparent)]
     Prepare(#[from] PrepareError),
+    /// The bundle could not be verified or loaded.
+    #[error(transparent)]
+    Bundle(#[from] OpenError),
+    /// A prediction could not be written.
+    #[error(transparent)]
+    Write(#[from] PredictionError),
+    /// Saved predictions do not fit the scans they are scored against.
+    #[error("{path}: {reason}")]
+    Saved {
+        /// The prediction file (or directory).
+        path: std::path::PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
 }
 
 /// What an evaluation needs besides the model and the frames.
@@ -73,6 +100,8 @@ pub struct Evaluator<'a> {
     pub ignore: TrainId,
     /// kNN refinement, as the runtime may apply it.
     pub knn: Option<&'a KnnRefiner>,
+    /// A perturbation applied to every scan before it is projected.
+    pub perturbation: Option<Perturbation>,
 }
 
 impl<'a> Evaluator<'a> {
@@ -88,6 +117,15 @@ impl<'a> Evaluator<'a> {
             num_train: classes.num_train(),
             ignore: classes.ignore_id(),
             knn,
+            perturbation: None,
+        }
+    }
+
+    /// This evaluator, perturbing every scan by `perturbation` first.
+    pub fn perturbed(self, perturbation: Option<Perturbation>) -> Self {
+        Self {
+            perturbation,
+            ..self
         }
     }
 
@@ -101,16 +139,47 @@ impl<'a> Evaluator<'a> {
         frames: &[&Frame],
         on_frame: &mut dyn FnMut(),
     ) -> Result<ConfusionMatrix, EvalError> {
-        let channel_to_train = self.table.channel_to_train();
         let mut matrix = ConfusionMatrix::new(self.num_train, self.ignore);
-        let mut truth: Vec<TrainId> = Vec::new();
+        self.label(
+            classifier,
+            builder,
+            frames,
+            &mut |frame, truth, predicted| {
+                let truth = truth.ok_or_else(|| SampleError::Unlabelled {
+                    scan: frame.scan.clone(),
+                })?;
+                matrix.add(truth, predicted);
+                on_frame();
+                Ok(())
+            },
+        )?;
+        Ok(matrix)
+    }
+
+    /// Labels every scan of `frames` as [`Self::run`] does and hands each frame, its ground
+    /// truth (`None` for an unlabelled frame) and the predicted train id of every point (of
+    /// the perturbed scan, if perturbed) to `sink`, in frame order.
+    pub fn label(
+        &self,
+        classifier: &mut dyn PixelClassifier,
+        builder: &mut SampleBuilder,
+        frames: &[&Frame],
+        sink: &mut FrameSink<'_>,
+    ) -> Result<(), EvalError> {
+        let channel_to_train = self.table.channel_to_train();
         let mut pixel_channels: Vec<u8> = Vec::new();
         let mut scratch: Option<LabelScratch> = None;
         let mut predicted: Vec<TrainId> = Vec::new();
         for frame in frames {
-            let (_, gt) = builder.read(frame)?;
-            truth.clear();
-            truth.extend_from_slice(gt);
+            let labelled = frame.labels.is_some();
+            if labelled {
+                builder.read(frame)?;
+            } else {
+                builder.read_points(frame)?;
+            }
+            if let Some(p) = &self.perturbation {
+                builder.perturb(p, Perturbation::frame_key(frame.sequence, frame.index));
+            }
             let projector = builder.project_read(frame)?;
             let image = projector.image();
             pixel_channels.resize(image.pixels(), 0);
@@ -127,7 +196,7 @@ impl<'a> Evaluator<'a> {
                 })?;
             let scratch =
                 scratch.get_or_insert_with(|| LabelScratch::new(projector.max_points(), image));
-            predicted.resize(truth.len(), self.ignore);
+            predicted.resize(projector.num_points(), self.ignore);
             label_points(
                 projector,
                 &pixel_channels,
@@ -138,9 +207,8 @@ impl<'a> Evaluator<'a> {
                 &mut predicted,
                 &mut Serial,
             );
-            matrix.add(&truth, &predicted);
-            on_frame();
+            sink(frame, labelled.then(|| builder.train_ids()), &predicted)?;
         }
-        Ok(matrix)
+        Ok(())
     }
 }

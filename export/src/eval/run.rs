@@ -1,21 +1,12 @@
 //! A run's evaluation: its scores with the confusion they come from, the report a person
-//! reads and the files `reproduce` and the tables read back ([`RunEvaluation`]); and the
-//! evaluation of a finished (or interrupted) run's latest checkpoint on any split, the way
-//! the runtime labels points: projection, per-pixel argmax, unprojection, optional kNN
-//! ([`evaluate_run`]).
+//! reads and the files `reproduce` and the tables read back ([`RunEvaluation`]).
 
 use std::path::Path;
 
-use lidarseg_runtime::classes::{DatasetClasses, SplitName};
-use lidarseg_runtime::scan::dataset::Frame;
+use lidarseg_runtime::classes::DatasetClasses;
 
 use super::metrics::{ConfusionMatrix, Scores};
-use super::score::confusion;
-use super::{EvalError, Evaluator};
-use crate::run::checkpoint::SavedRun;
-use crate::run::device::inference_device;
 use crate::run::dir::{CheckpointError, file_error, write_file};
-use crate::run::prepare::{knn_refiner, prepare, present_frames};
 
 /// A run's scores on a split, with the confusion matrix they come from and the classes that
 /// name its rows (those of the class file the run's config names, the ones it was scored on).
@@ -63,26 +54,6 @@ impl RunEvaluation {
         write_file(&dir.join("eval.md"), self.to_markdown().as_bytes())?;
         write_file(&json_path, json.as_bytes())
     }
-}
-
-/// Scores the latest checkpoint of the run at `run` on `split` of the dataset at `data`,
-/// telling `progress` (frames done, frames in all) as it goes.
-pub fn evaluate_run(
-    run: &Path,
-    data: &Path,
-    split: SplitName,
-    knn: bool,
-    progress: &mut dyn FnMut(usize, usize),
-) -> Result<RunEvaluation, EvalError> {
-    let saved = SavedRun::load(run, &inference_device())?;
-    let prepared = prepare(&saved.config, data)?;
-    let frames: Vec<&Frame> = present_frames(&prepared, split, data)?;
-    let refiner = knn_refiner(knn)?;
-    let evaluator = Evaluator::new(&prepared.classes, &saved.classes, refiner.as_ref());
-    let policy = saved.config.data.novel_as.policy();
-    let source = prepared.source(saved.stats.normalization, &saved.classes, policy);
-    let matrix = confusion(&saved.model, &source, &evaluator, &frames, 1, progress)?;
-    Ok(RunEvaluation::new(matrix, &prepared.classes))
 }
 
 #[cfg(test)]

@@ -106,19 +106,29 @@ pub fn present_frames<'a>(
     split: SplitName,
     data: &Path,
 ) -> Result<Vec<&'a Frame>, PrepareError> {
-    let present: Vec<u32> = prepared
-        .classes
+    split_frames_present(&prepared.classes, &prepared.dataset, split, data)
+}
+
+/// The frames of the sequences of `split` (of `classes`) that `dataset` (at `data`) holds; an
+/// error if it holds none.
+pub fn split_frames_present<'a>(
+    classes: &DatasetClasses,
+    dataset: &'a Dataset,
+    split: SplitName,
+    data: &Path,
+) -> Result<Vec<&'a Frame>, PrepareError> {
+    let present: Vec<u32> = classes
         .split_sequences(split)
         .iter()
         .copied()
-        .filter(|&s| prepared.dataset.sequence(s).is_some())
+        .filter(|&s| dataset.sequence(s).is_some())
         .collect();
-    let frames = prepared.dataset.frames_of(&present, split)?;
+    let frames = dataset.frames_of(&present, split)?;
     if frames.is_empty() {
         return Err(PrepareError::Mismatch(format!(
             "{}: no frames of the {split} split (sequences {:?})",
             data.display(),
-            prepared.classes.split_sequences(split)
+            classes.split_sequences(split)
         )));
     }
     Ok(frames)

@@ -305,6 +305,15 @@ pub fn warm_networks(bundle: &mut LoadedBundle) -> Result<(), SegmentError> {
     warm_pair(&mut bundle.backbone, &mut bundle.head, Arc::new(input))
 }
 
+/// Per pixel of `pixels`-pixel planes of logits `values` (channel-major, as the head writes
+/// them), the channel of the largest logit (the first on ties), into `channels` (one per
+/// pixel): the serving path's argmax, for callers that run the networks themselves (offline
+/// evaluation of a bundle).
+pub fn argmax_channels(values: &[f32], pixels: usize, channels: &mut [u8]) {
+    let n = pixels.min(channels.len());
+    argmax_run(values, pixels, 0, &mut channels[..n]);
+}
+
 /// Pixels per tile of [`argmax_run`]: its running maxima and channels stay in the first-level
 /// cache while every channel's plane streams past once.
 const ARGMAX_TILE: usize = 1024;

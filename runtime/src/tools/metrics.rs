@@ -1,11 +1,13 @@
-//! Point-wise confusion matrix and IoU over train ids, the semantic-kitti-api way: ground
-//! truth `ignore` points are left out; IoU_c = TP / (TP + FP + FN) over all points of the
-//! split.
+//! Point-wise confusion matrix and IoU over train ids, as semantic-kitti-api's
+//! `evaluate_semantics.py` computes them: points whose ground truth is the `ignore` id are
+//! left out (that tool zeroes the ground-truth-ignore column of its matrix, and only that);
+//! a point predicted as the ignore id (our models' "background") stays in, a false negative
+//! of its true class; IoU_c = TP / (TP + FP + FN) over all points of the split.
 //!
-//! One deliberate difference from semantic-kitti-api: that tool also drops every point
-//! *predicted* as the ignore id. Our models predict "background", published as the ignore
-//! id, for anything they have no class for, so a base-class point predicted as background
-//! is a real miss and counts as a false negative here.
+//! Two summaries differ from that tool's, on purpose: the means here average over the classes
+//! present in the ground truth or the predictions (that tool counts an absent class as IoU 0
+//! in a mean over all 19), and accuracy here is TP over every counted point (that tool leaves
+//! the points predicted as ignore out of its denominator).
 
 use serde::{Deserialize, Serialize};
 

@@ -31,6 +31,7 @@ fn export(
         id: None,
         version: 2,
         kind,
+        sensor: None,
     };
     export_run(run, out, &options).unwrap()
 }

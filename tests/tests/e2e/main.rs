@@ -5,6 +5,7 @@ mod bundle;
 mod finetune;
 mod focused_crops;
 mod live_swap;
+mod predictions;
 mod segmenter;
 mod synth_dataset;
 mod train_base;

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use lidarseg_export::bundle::run::{ExportOptions, export_run};
-use lidarseg_export::eval::run::evaluate_run;
+use lidarseg_export::eval::subject::evaluate_run;
 use lidarseg_export::run::config::TrainConfig;
 use lidarseg_export::run::dir::EpochRecord;
 use lidarseg_export::synth::{SynthConfig, generate};
@@ -187,6 +187,7 @@ fn reloaded_checkpoint_reproduces_the_trained_model() {
         id: None,
         version: 1,
         kind: BundleKind::Full,
+        sensor: None,
     };
     let manifest = export_run(&run, &bundle, &options).unwrap();
     assert_eq!(manifest.bundle.id, "run");
@@ -196,4 +197,16 @@ fn reloaded_checkpoint_reproduces_the_trained_model() {
     assert_eq!(loaded.head.output_shape(), &[1, 16, 16, 256]);
     let err = export_run(&run, &bundle, &options).unwrap_err();
     assert!(err.to_string().contains("already exists"), "{err}");
+
+    // Exported for another sensor, the same weights serve that sensor's projection.
+    let other = dir.path().join("bundle-hdl32");
+    let retarget = ExportOptions {
+        sensor: Some(repo().join("configs/sensors/hdl32.toml")),
+        ..options
+    };
+    let manifest = export_run(&run, &other, &retarget).unwrap();
+    assert_eq!(manifest.sensor.name, "hdl32");
+    assert_eq!(manifest.sensor.remission_scale, 255.0);
+    let loaded = lidarseg_runtime::engine::load::open_full(&other, 1).unwrap();
+    assert_eq!(loaded.head.output_shape(), &[1, 16, 32, 1024]);
 }

@@ -194,6 +194,7 @@ fn over_ipc(
         wait_for_runtime: Duration::from_secs(60),
         keep: None,
         progress: false,
+        save_predictions: None,
     };
     let swaps = (!args.swap.is_empty()).then(|| {
         let (names, specs) = (ServiceNames::new(&prefix), args.swap.clone());

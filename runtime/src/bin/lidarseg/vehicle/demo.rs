@@ -145,6 +145,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         wait_for_runtime: Duration::from_secs(60),
         keep: Some(scans / 2),
         progress: true,
+        save_predictions: None,
     };
     let report = drive(&mut source, &classes, &options)?;
     // The runtime stops by itself once every scan is accounted for, and prints its own table.

@@ -3,6 +3,7 @@
 //! scores against the ground truth.
 
 use std::collections::HashMap;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use lidarseg_runtime::Point;
@@ -10,6 +11,7 @@ use lidarseg_runtime::classes::{DatasetClasses, TrainId};
 use lidarseg_runtime::ipc::services::{ServiceNames, now_ns};
 use lidarseg_runtime::ipc::vehicle::{LabelsReceiver, LabelsSample, ScanSender};
 use lidarseg_runtime::ipc::wire::{ClassesMessage, flags, read_fixed_str, stage};
+use lidarseg_runtime::scan::predictions::PredictionWriter;
 use lidarseg_runtime::stats::Histogram;
 use lidarseg_runtime::tools::metrics::{ConfusionMatrix, Scores};
 
@@ -32,6 +34,9 @@ pub struct DriveOptions {
     pub keep: Option<usize>,
     /// Print a progress line every second.
     pub progress: bool,
+    /// Write the labels of every labelled dataset scan as a SemanticKITTI prediction under
+    /// this root (`sequences/NN/predictions/XXXXXX.label`).
+    pub save_predictions: Option<PathBuf>,
 }
 
 /// A scan the drive kept, with the labels the runtime gave it.
@@ -70,6 +75,8 @@ pub struct DriveReport {
     pub kept: Option<KeptScan>,
     /// Every labels message received, in order.
     pub log: Vec<LabelledScan>,
+    /// Prediction files written ([`DriveOptions::save_predictions`]).
+    pub saved: u64,
 }
 
 /// One labels message as the vehicle received it.
@@ -101,25 +108,28 @@ impl DriveReport {
     }
 }
 
-/// A scan in flight: its ground truth and, when kept, its points.
+/// A scan in flight: its ground truth, its dataset frame (sequence, index) if it has one,
+/// and, when kept, its points.
 struct Pending {
     truth: Vec<TrainId>,
+    frame: Option<(u32, u32)>,
     points: Option<Vec<Point>>,
 }
 
 struct Tally {
     report: DriveReport,
+    writer: Option<PredictionWriter>,
     pending: HashMap<u64, Pending>,
     /// Each scan's sequence and the time its send completed (when it was surely available).
     sent_log: Vec<(u64, u64)>,
 }
 
 impl Tally {
-    fn take(&mut self, sample: &LabelsSample) {
+    fn take(&mut self, sample: &LabelsSample) -> anyhow::Result<()> {
         let received = now_ns();
         let h = *sample.user_header();
         let Some(pending) = self.pending.remove(&h.sequence) else {
-            return;
+            return Ok(());
         };
         // Older scans still waiting were dropped: the runtime only takes the newest.
         self.pending.retain(|&sequence, _| sequence > h.sequence);
@@ -154,20 +164,25 @@ impl Tally {
         }
         if h.flags & flags::ERROR != 0 {
             r.errors += 1;
-            return;
+            return Ok(());
         }
         let labels = sample.payload();
         if labels.len() != pending.truth.len() {
             r.mismatched += 1;
-            return;
+            return Ok(());
         }
         r.matrix.add(&pending.truth, labels);
+        if let (Some(writer), Some((sequence, index))) = (&mut self.writer, pending.frame) {
+            writer.write(sequence, index, labels)?;
+            r.saved += 1;
+        }
         if let Some(points) = pending.points {
             r.kept = Some(KeptScan {
                 points,
                 labels: labels.to_vec(),
             });
         }
+        Ok(())
     }
 }
 
@@ -204,7 +219,7 @@ fn drain_while(
             break;
         }
         if let Some(sample) = receiver.receive(until - now)? {
-            tally.take(&sample);
+            tally.take(&sample)?;
         }
     }
     Ok(())
@@ -268,7 +283,12 @@ pub fn drive(
             served,
             kept: None,
             log: Vec::with_capacity(options.scans),
+            saved: 0,
         },
+        writer: options
+            .save_predictions
+            .as_deref()
+            .map(|root| PredictionWriter::new(root, classes)),
         pending: HashMap::new(),
         sent_log: Vec::with_capacity(options.scans),
     };
@@ -296,6 +316,7 @@ pub fn drive(
             header.sequence,
             Pending {
                 truth: truth.clone(),
+                frame: source.frame_id(i),
                 points: (options.keep == Some(i)).then(|| points.clone()),
             },
         );

@@ -41,6 +41,12 @@ pub struct ReplayArgs {
     /// Seconds to wait for the runtime to come up.
     #[arg(long, default_value_t = 30.0)]
     wait: f64,
+    /// Write the runtime's labels of every scan as SemanticKITTI predictions under this root
+    /// (`sequences/NN/predictions/XXXXXX.label`, raw ids), for `lidarseg-export eval
+    /// --predictions` or semantic-kitti-api. A dropped or flagged scan gets no file: replay
+    /// at a rate the runtime keeps up with.
+    #[arg(long)]
+    save_predictions: Option<PathBuf>,
 }
 
 /// Runs `replay`.
@@ -57,6 +63,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("--wait {}: {e}", args.wait))?,
         keep: None,
         progress: true,
+        save_predictions: args.save_predictions.clone(),
     };
     println!(
         "replaying {} scans of sequence {:02} at {} Hz on `{}/scans`",
@@ -64,5 +71,14 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     );
     let report = drive(&mut source, &classes, &options)?;
     print_drive(&report, &classes);
+    if let Some(root) = &args.save_predictions {
+        println!(
+            "{} predictions written under {}; {} of the {} scans sent have none (dropped, flagged or with a wrong label count)",
+            report.saved,
+            root.join("sequences").display(),
+            report.sent - report.saved,
+            report.sent
+        );
+    }
     Ok(())
 }

@@ -78,6 +78,18 @@ impl ScanSource {
         }
     }
 
+    /// The dataset frame (sequence, index) of scan `i`, cycling as [`Self::read`] does;
+    /// `None` for the traced street.
+    pub fn frame_id(&self, i: usize) -> Option<(u32, u32)> {
+        match self {
+            Self::Dataset { frames, .. } => {
+                let frame = &frames[i % frames.len()];
+                Some((frame.sequence, frame.index))
+            }
+            Self::Street { .. } => None,
+        }
+    }
+
     /// Reads scan `i` (cycling through the source) into `points`, and its ground truth
     /// (the ignore id where unlabelled) into `truth`.
     pub fn read(

@@ -1,0 +1,338 @@
+//! Perturbations of a scan before it is labelled, to measure what a model leans on without
+//! real labels: a model that reads the class from remission collapses when a real sensor's
+//! remission is scaled, flattened or noisy; one that needs every ring breaks when beams drop
+//! out or sit at other elevations than the sensor it was trained on.
+//!
+//! Each perturbation is drawn from a key (the frame's), so a score under perturbation is
+//! reproducible, and is written `name=value` on the command line (`eval --perturb`).
+
+use std::fmt;
+use std::str::FromStr;
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use lidarseg_runtime::Point;
+use lidarseg_runtime::projection::ProjectionParams;
+use lidarseg_runtime::scan::sensor::SensorConfig;
+
+use crate::seed::{combine, mix};
+
+/// One way of disturbing a scan. Remission values are on the KITTI scale [0, 1] and
+/// converted with the sensor's `remission_scale`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Perturbation {
+    /// Every remission times this gain (a sensor calibrated otherwise), clamped to the scale.
+    RemissionGain(f32),
+    /// Every remission replaced by this value (a sensor without remission).
+    RemissionConstant(f32),
+    /// Gaussian noise of this standard deviation added to every remission.
+    RemissionNoise(f32),
+    /// Each ring (a row of the sensor's range image, a beam where rows and beams match) lost
+    /// with this probability, all its points removed.
+    BeamDropout(f32),
+    /// Gaussian noise of this standard deviation (metres) on every point's range.
+    RangeNoise(f32),
+    /// Each ring's elevation shifted by its own Gaussian offset of this standard deviation
+    /// (degrees), as a sensor with another beam layout.
+    RingElevation(f32),
+}
+
+/// The command-line names, in [`Perturbation`]'s order.
+const NAMES: [&str; 6] = [
+    "remission-gain",
+    "remission-constant",
+    "remission-noise",
+    "beam-dropout",
+    "range-noise",
+    "ring-elevation",
+];
+
+/// A perturbation the command line names wrongly.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("perturbation `{text}`: {reason}")]
+pub struct ParsePerturbationError {
+    /// What was given.
+    pub text: String,
+    /// What was expected.
+    pub reason: String,
+}
+
+impl Perturbation {
+    /// The perturbations of the remission-robustness check, in the order reports list them.
+    pub fn remission_set() -> Vec<Perturbation> {
+        vec![
+            Self::RemissionGain(0.5),
+            Self::RemissionGain(2.0),
+            Self::RemissionConstant(0.22),
+            Self::RemissionNoise(0.1),
+        ]
+    }
+
+    /// The sensor perturbations (rings and range), in report order.
+    pub fn sensor_set() -> Vec<Perturbation> {
+        vec![
+            Self::BeamDropout(0.25),
+            Self::RangeNoise(0.05),
+            Self::RingElevation(0.2),
+        ]
+    }
+
+    fn name_and_value(&self) -> (&'static str, f32) {
+        match *self {
+            Self::RemissionGain(v) => (NAMES[0], v),
+            Self::RemissionConstant(v) => (NAMES[1], v),
+            Self::RemissionNoise(v) => (NAMES[2], v),
+            Self::BeamDropout(v) => (NAMES[3], v),
+            Self::RangeNoise(v) => (NAMES[4], v),
+            Self::RingElevation(v) => (NAMES[5], v),
+        }
+    }
+
+    /// Applies the perturbation drawn from `key` to `points` of a scan of `sensor`; where
+    /// points are removed, their entries of `train` go too (`train` may be empty for an
+    /// unlabelled scan).
+    pub fn apply(
+        &self,
+        sensor: &SensorConfig,
+        key: u64,
+        points: &mut Vec<Point>,
+        train: &mut Vec<u8>,
+    ) {
+        let mut rng = ChaCha8Rng::seed_from_u64(mix(key));
+        let scale = sensor.remission_scale;
+        let projection = ProjectionParams::of(sensor);
+        let rings = sensor.image.height;
+        let ring_of = |p: &Point| projection.row(p.z.atan2(p.x.hypot(p.y)));
+        match *self {
+            Self::RemissionGain(g) => {
+                for p in points.iter_mut() {
+                    p.remission = (p.remission * g).clamp(0.0, scale);
+                }
+            }
+            Self::RemissionConstant(c) => {
+                for p in points.iter_mut() {
+                    p.remission = c * scale;
+                }
+            }
+            Self::RemissionNoise(sd) => {
+                for p in points.iter_mut() {
+                    p.remission = (p.remission + sd * scale * gaussian(&mut rng)).clamp(0.0, scale);
+                }
+            }
+            Self::RangeNoise(sd) => {
+                for p in points.iter_mut() {
+                    let r = p.range();
+                    if r > 0.0 {
+                        let k = ((r + sd * gaussian(&mut rng)) / r).max(0.0);
+                        (p.x, p.y, p.z) = (p.x * k, p.y * k, p.z * k);
+                    }
+                }
+            }
+            Self::BeamDropout(share) => {
+                let lost: Vec<bool> = (0..rings).map(|_| rng.random::<f32>() < share).collect();
+                let labelled = train.len() == points.len();
+                let mut kept = 0;
+                for i in 0..points.len() {
+                    if !lost[ring_of(&points[i])] {
+                        points[kept] = points[i];
+                        if labelled {
+                            train[kept] = train[i];
+                        }
+                        kept += 1;
+                    }
+                }
+                points.truncate(kept);
+                if labelled {
+                    train.truncate(kept);
+                }
+            }
+            Self::RingElevation(sd) => {
+                let offsets: Vec<f32> = (0..rings)
+                    .map(|_| (sd * gaussian(&mut rng)).to_radians())
+                    .collect();
+                for p in points.iter_mut() {
+                    let shift = offsets[ring_of(p)];
+                    let (r, xy) = (p.range(), p.x.hypot(p.y));
+                    if r > 0.0 && xy > 0.0 {
+                        let pitch = p.z.atan2(xy) + shift;
+                        let (s, c) = pitch.sin_cos();
+                        let k = r * c / xy;
+                        (p.x, p.y, p.z) = (p.x * k, p.y * k, r * s);
+                    }
+                }
+            }
+        }
+    }
+
+    /// A key for perturbing frame `index` of `sequence`.
+    pub fn frame_key(sequence: u32, index: u32) -> u64 {
+        combine(&[u64::from(sequence), u64::from(index), 0x9e27])
+    }
+}
+
+fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f32 = rng.random::<f32>().max(1e-7);
+    let u2: f32 = rng.random::<f32>();
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+impl fmt::Display for Perturbation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (name, value) = self.name_and_value();
+        write!(f, "{name}={value}")
+    }
+}
+
+impl FromStr for Perturbation {
+    type Err = ParsePerturbationError;
+
+    fn from_str(text: &str) -> Result<Self, Self::Err> {
+        let err = |reason: String| ParsePerturbationError {
+            text: text.to_string(),
+            reason,
+        };
+        let (name, value) = text.split_once('=').ok_or_else(|| {
+            err(format!(
+                "expected NAME=VALUE with NAME one of {}",
+                NAMES.join(", ")
+            ))
+        })?;
+        let v: f32 = value
+            .trim()
+            .parse()
+            .map_err(|e| err(format!("value `{value}`: {e}")))?;
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(err(format!("value {v} must be a non-negative number")));
+        }
+        let share = |v: f32| {
+            if v <= 1.0 {
+                Ok(v)
+            } else {
+                Err(err(format!("{v} is a share and must lie in [0, 1]")))
+            }
+        };
+        match name.trim() {
+            "remission-gain" => Ok(Self::RemissionGain(v)),
+            "remission-constant" => Ok(Self::RemissionConstant(share(v)?)),
+            "remission-noise" => Ok(Self::RemissionNoise(v)),
+            "beam-dropout" => Ok(Self::BeamDropout(share(v)?)),
+            "range-noise" => Ok(Self::RangeNoise(v)),
+            "ring-elevation" => Ok(Self::RingElevation(v)),
+            other => Err(err(format!(
+                "unknown name `{other}`; expected one of {}",
+                NAMES.join(", ")
+            ))),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn sensor() -> SensorConfig {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/sensors/hdl64.toml");
+        SensorConfig::load(&path).unwrap()
+    }
+
+    fn ring_scan(sensor: &SensorConfig) -> (Vec<Point>, Vec<u8>) {
+        let fov = sensor.fov_up_deg - sensor.fov_down_deg;
+        let mut points = Vec::new();
+        let mut train = Vec::new();
+        for ring in 0..sensor.beams {
+            let pitch =
+                (sensor.fov_up_deg - (ring as f32 + 0.5) / sensor.beams as f32 * fov).to_radians();
+            for k in 0..10 {
+                let az = k as f32 * 0.6;
+                let r = 12.0;
+                points.push(Point::new(
+                    r * pitch.cos() * az.cos(),
+                    r * pitch.cos() * az.sin(),
+                    r * pitch.sin(),
+                    0.3,
+                ));
+                train.push(ring as u8);
+            }
+        }
+        (points, train)
+    }
+
+    #[test]
+    fn every_name_reads_back_as_it_is_written() {
+        for p in Perturbation::remission_set()
+            .into_iter()
+            .chain(Perturbation::sensor_set())
+        {
+            assert_eq!(p.to_string().parse::<Perturbation>().unwrap(), p);
+        }
+    }
+
+    #[test]
+    fn a_wrong_name_or_value_is_refused_naming_it() {
+        let e = "remission-scale=2".parse::<Perturbation>().unwrap_err();
+        assert!(
+            e.to_string().contains("unknown name `remission-scale`"),
+            "{e}"
+        );
+        let e = "beam-dropout=1.5".parse::<Perturbation>().unwrap_err();
+        assert!(e.to_string().contains("must lie in [0, 1]"), "{e}");
+        let e = "range-noise".parse::<Perturbation>().unwrap_err();
+        assert!(e.to_string().contains("NAME=VALUE"), "{e}");
+    }
+
+    #[test]
+    fn beam_dropout_removes_whole_rings_with_their_labels() {
+        let sensor = sensor();
+        let (mut points, mut train) = ring_scan(&sensor);
+        Perturbation::BeamDropout(0.5).apply(&sensor, 3, &mut points, &mut train);
+        assert_eq!(points.len(), train.len());
+        assert!(points.len() < sensor.beams * 10 && !points.is_empty());
+        for ring in 0..sensor.beams as u8 {
+            let n = train.iter().filter(|&&t| t == ring).count();
+            assert!(n == 0 || n == 10, "ring {ring} kept {n} of 10 points");
+        }
+        let projection = ProjectionParams::of(&sensor);
+        for (p, &t) in points.iter().zip(&train) {
+            let row = projection.row(p.z.atan2(p.x.hypot(p.y)));
+            assert_eq!(row, usize::from(t));
+        }
+    }
+
+    #[test]
+    fn remission_perturbations_stay_on_the_sensor_scale() {
+        let sensor = sensor();
+        let (points, train) = ring_scan(&sensor);
+        for p in [
+            Perturbation::RemissionGain(5.0),
+            Perturbation::RemissionNoise(0.5),
+            Perturbation::RemissionConstant(0.22),
+        ] {
+            let (mut out, mut t) = (points.clone(), train.clone());
+            p.apply(&sensor, 1, &mut out, &mut t);
+            assert!(
+                out.iter().all(|q| (0.0..=1.0).contains(&q.remission)),
+                "{p}"
+            );
+            assert_eq!(t, train);
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn ring_elevation_keeps_range_and_azimuth(
+            x in -60.0f32..60.0, y in -60.0f32..60.0, z in -5.0f32..2.0, sd in 0.0f32..1.0, key: u64
+        ) {
+            prop_assume!(x.hypot(y) > 1.0);
+            let sensor = sensor();
+            let p = Point::new(x, y, z, 0.2);
+            let mut points = vec![p];
+            Perturbation::RingElevation(sd).apply(&sensor, key, &mut points, &mut Vec::new());
+            let q = points[0];
+            prop_assert!((q.range() - p.range()).abs() < 1e-3 * p.range().max(1.0));
+            prop_assert!((q.y.atan2(q.x) - p.y.atan2(p.x)).abs() < 1e-4);
+        }
+    }
+}
