@@ -1,8 +1,9 @@
 //! The runtime as a real process (`lidarseg serve`, spawned from the built binary) serving
 //! the committed default bundle over iceoryx2 shared memory to this test, which plays the
 //! vehicle: labels equal the in-process engine's, every scan ends as labels or a counted
-//! drop, malformed scans get error-flagged labels and serving goes on, and a second runtime
-//! on the same prefix is refused.
+//! drop, malformed scans get error-flagged labels and serving goes on, a second runtime on the
+//! same prefix is refused, and real scans of two sensors (read from `../shared/data/real/`
+//! where present) are served without an error flag.
 
 mod common;
 
@@ -66,11 +67,15 @@ impl Drop for Runtime {
 }
 
 fn spawn_runtime(prefix: &str) -> (Runtime, String) {
+    spawn_runtime_with(prefix, &bundle())
+}
+
+fn spawn_runtime_with(prefix: &str, bundle: &Path) -> (Runtime, String) {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let mut child = Command::new(env!("CARGO_BIN_EXE_lidarseg"))
         .current_dir(repo())
         .args(["serve", "--bundle"])
-        .arg(bundle())
+        .arg(bundle)
         .args(["--prefix", prefix])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -405,4 +410,69 @@ fn the_python_client_gets_one_label_per_point() {
     let text = output_text(&out);
     assert!(out.status.success(), "{text}");
     assert!(text.contains("scan 1: 20000 labels"), "{text}");
+}
+
+/// The real scans of `../shared/data/real/` (see its README), when that folder is present.
+fn real_scans() -> Option<PathBuf> {
+    let dir = repo().join("../shared/data/real");
+    dir.join("kitti-object-000008.bin").is_file().then_some(dir)
+}
+
+/// The points of a file of little-endian `f32` records of `fields` floats, the first four of
+/// which are x, y, z and remission.
+fn read_records(path: &Path, fields: usize) -> Vec<Point> {
+    let bytes = std::fs::read(path).unwrap();
+    assert_eq!(bytes.len() % (4 * fields), 0, "{}", path.display());
+    bytes
+        .chunks_exact(4 * fields)
+        .map(|c| {
+            let f = |i: usize| f32::from_le_bytes(c[4 * i..4 * i + 4].try_into().unwrap());
+            Point::new(f(0), f(1), f(2), f(3))
+        })
+        .collect()
+}
+
+/// Sends `points` to a runtime serving `bundle`; returns the labels, the flags and the
+/// error code of the answer.
+fn serve_one(bundle: &Path, tag: &str, points: &[Point]) -> (Vec<u8>, u32, u32) {
+    let prefix = format!("e2e-real-{tag}-{}", std::process::id());
+    let (_runtime, ready) = spawn_runtime_with(&prefix, bundle);
+    assert!(ready.starts_with("serving bundle"), "{ready}");
+    let names = ServiceNames::new(&prefix);
+    let mut sender = ScanSender::new(&names, "e2e-real", points.len(), 0).unwrap();
+    let receiver = LabelsReceiver::new(&names, "e2e-real-rx").unwrap();
+    let sent = sender.send(points, 0).unwrap();
+    let sample = receiver
+        .receive(Duration::from_secs(20))
+        .unwrap()
+        .expect("labels within 20 s");
+    let h = *sample.user_header();
+    assert_eq!(h.sequence, sent.sequence);
+    (sample.payload().to_vec(), h.flags, h.error)
+}
+
+#[test]
+fn real_scans_of_two_sensors_are_served_without_an_error_flag() {
+    let Some(dir) = real_scans() else {
+        eprintln!("skipped: ../shared/data/real is not here");
+        return;
+    };
+    let kitti = read_records(&dir.join("kitti-object-000008.bin"), 4);
+    let (labels, raised, error) = serve_one(&bundle(), "kitti", &kitti);
+    assert_eq!((raised & flags::ERROR, error), (0, 0));
+    assert_eq!(labels.len(), kitti.len());
+    assert!(
+        labels.iter().any(|&l| l != 0),
+        "every KITTI point labelled ignore"
+    );
+
+    let nuscenes = read_records(&dir.join("nuscenes-lidar-top.pcd.bin"), 5);
+    let hdl32 = repo().join("configs/bundles/synth-base-hdl32");
+    let (labels, raised, error) = serve_one(&hdl32, "nuscenes", &nuscenes);
+    assert_eq!((raised & flags::ERROR, error), (0, 0));
+    assert_eq!(labels.len(), nuscenes.len());
+    assert!(
+        labels.iter().any(|&l| l != 0),
+        "every nuScenes point labelled ignore"
+    );
 }

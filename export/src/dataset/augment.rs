@@ -1,11 +1,14 @@
 //! The reference trainers' augmentations of a labelled scan, applied to points before
-//! projection: random point drop, mirror across the x axis (y -> -y) and random translation.
+//! projection: random point drop, mirror across the x axis (y -> -y) and random translation;
+//! then this project's remission randomisation ([`super::remission`]).
 
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use lidarseg_runtime::Point;
 use lidarseg_runtime::config::InvalidValue;
+
+use super::remission::RemissionAugment;
 
 /// Which augmentations to apply and how strongly (`[augment]` of a training config).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -21,6 +24,9 @@ pub struct AugmentConfig {
     pub drop_probability: f64,
     /// Largest fraction of points dropped (the fraction is drawn uniformly in [0, max]).
     pub drop_max_fraction: f64,
+    /// Remission randomisation, off when the table is absent.
+    #[serde(default)]
+    pub remission: RemissionAugment,
 }
 
 impl AugmentConfig {
@@ -49,7 +55,7 @@ impl AugmentConfig {
                 ),
             ));
         }
-        Ok(())
+        self.remission.validate()
     }
 
     /// Augments `points` and their `labels` in place (kept in step when points are dropped).
@@ -87,6 +93,7 @@ impl AugmentConfig {
                 p.z += offset[2];
             }
         }
+        self.remission.apply(rng, points, labels);
     }
 }
 
@@ -102,6 +109,7 @@ mod tests {
             translate_max_m: [5.0, 3.0, 1.0],
             drop_probability: 0.0,
             drop_max_fraction: 0.5,
+            remission: RemissionAugment::default(),
         }
     }
 

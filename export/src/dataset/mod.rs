@@ -6,4 +6,5 @@ pub mod focus;
 pub mod loader;
 pub mod normalization;
 pub mod perturb;
+pub mod remission;
 pub mod sample;

@@ -64,11 +64,11 @@ impl Material {
 }
 
 /// Asphalt.
-pub const ASPHALT: Material = Material::solid(0.2);
+pub const ASPHALT: Material = Material::solid(0.25);
 /// Painted lane marking.
 pub const MARKING: Material = Material::solid(0.62);
 /// Paving stones.
-pub const PAVING: Material = Material::solid(0.3);
+pub const PAVING: Material = Material::solid(0.32);
 /// Grass and soil.
 pub const GRASS: Material = Material::solid(0.42);
 /// Gravel.

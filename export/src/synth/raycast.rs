@@ -2,6 +2,13 @@
 //! the objects, range noise, remission by material with noise, dropouts, and no return for
 //! rays that hit nothing within the maximum range.
 //!
+//! Remission is not a class label: real surfaces of one class span a wide range (white and
+//! black cars, fresh and worn asphalt) and a sensor's lasers differ in gain. So each object
+//! and each ground patch tints its material's albedo by its own factor
+//! ([`OBJECT_TINT`], [`GROUND_TINT`]), each beam has a fixed gain ([`BEAM_GAIN`]), the
+//! return falls off with incidence and range, and dark returns are often lost (a ray drop
+//! that depends on remission and range, as on a real sensor).
+//!
 //! Speed: objects are bucketed per scan into azimuth sectors around the sensor by their
 //! bounding spheres, sorted by their nearest possible distance; a ray walks only its sector's
 //! list and stops once the nearest remaining object is farther than its best hit. The ground
@@ -28,10 +35,43 @@ const COLUMNS_PER_SECTOR: usize = 4;
 /// seam of the motion skew lies at the back, as in KITTI.
 const AZIMUTH_START: f32 = std::f32::consts::PI;
 
+/// Range of the per-object albedo factor (uniform): paint, fabric and stone of one class
+/// vary about threefold.
+pub const OBJECT_TINT: (f32, f32) = (0.5, 1.6);
+
+/// Share of objects whose surface is dark (black paint, dark fabric, wet wood): their factor
+/// is drawn from [`DARK_TINT`] instead. About a fifth of a real KITTI scan's returns have a
+/// remission near zero.
+pub const DARK_SHARE: f32 = 0.25;
+
+/// Range of a dark object's albedo factor (uniform).
+pub const DARK_TINT: (f32, f32) = (0.0, 0.15);
+
+/// Range of the per-patch ground albedo factor (uniform, patches of [`GROUND_PATCH_M`]).
+pub const GROUND_TINT: (f32, f32) = (0.7, 1.5);
+
+/// Side of a ground patch that shares one tint, metres.
+pub const GROUND_PATCH_M: f32 = 12.0;
+
+/// Range of the fixed per-beam gain (uniform): the ring structure of a real sensor's
+/// remission, whose lasers are calibrated one by one.
+pub const BEAM_GAIN: (f32, f32) = (0.8, 1.2);
+
+/// Remission below which a return is lost with probability [`DARK_DROP`].
+const DARK_REMISSION: f32 = 0.04;
+
+/// Probability that a return darker than [`DARK_REMISSION`] is lost.
+const DARK_DROP: f32 = 0.6;
+
+fn lerp((lo, hi): (f32, f32), u: f32) -> f32 {
+    lo + (hi - lo) * u
+}
+
 /// The sensor's ray pattern and noise model, precomputed from a [`SensorConfig`].
 #[derive(Debug, Clone)]
 pub struct SensorModel {
     beams: Vec<(f32, f32)>,
+    beam_gain: Vec<f32>,
     columns: Vec<(f32, f32)>,
     min_range: f32,
     max_range: f32,
@@ -54,6 +94,9 @@ impl SensorModel {
                 (r.cos(), r.sin())
             })
             .collect();
+        let beam_gain = (0..ph.beam_elevations_deg.len())
+            .map(|b| lerp(BEAM_GAIN, unit(mix(b as u64), 0x6a1e)))
+            .collect();
         let w = ph.azimuth_steps;
         let columns = (0..w)
             .map(|c| {
@@ -63,6 +106,7 @@ impl SensorModel {
             .collect();
         Self {
             beams,
+            beam_gain,
             columns,
             min_range: ph.min_range_m,
             max_range: ph.max_range_m,
@@ -136,6 +180,8 @@ struct Found {
     t: f32,
     label: u32,
     albedo: f32,
+    /// The object's or ground patch's own factor on the material's albedo.
+    tint: f32,
     normal: Vec3,
     surface: Surface,
     facade: Option<(Vec3, Vec3)>,
@@ -185,15 +231,16 @@ pub fn scan(
                 continue;
             }
             let cos_inc = hit.normal.dot(dir).abs();
-            let mut rem = albedo * (0.5 + 0.5 * cos_inc);
+            let far = t / model.max_range;
+            let mut rem = albedo * hit.tint * model.beam_gain[b] * (0.75 + 0.25 * cos_inc);
+            rem *= 1.0 - 0.2 * far;
             if hit.ground {
                 let p = ray.at(t);
                 rem *= 0.85 + 0.3 * unit(StreetGrid::texture(p.x * 1.5, p.y * 1.5), 11);
             }
             rem = (rem + 0.025 * normal(rng)).clamp(0.0, 1.0);
-            let far = t / model.max_range;
             let p_drop = 0.003 + 0.6 * far * far * (1.0 - rem) * (1.0 - rem);
-            if unit(ray_key, 2) < p_drop {
+            if unit(ray_key, 2) < p_drop || (rem < DARK_REMISSION && unit(ray_key, 6) < DARK_DROP) {
                 continue;
             }
             let t_noisy = t + model.noise * normal(rng);
@@ -218,6 +265,7 @@ fn trace(
         t: g.t,
         label: g.label,
         albedo: g.material.albedo,
+        tint: ground_tint(ray.at(g.t)),
         normal: g.normal,
         surface: g.material.surface,
         facade: None,
@@ -270,6 +318,7 @@ fn trace(
                 t,
                 label: part.label,
                 albedo: part.material.albedo,
+                tint: object_tint(obj),
                 normal: h.normal,
                 surface: part.material.surface,
                 facade,
@@ -278,6 +327,23 @@ fn trace(
         }
     }
     best
+}
+
+/// The albedo factor of the ground patch around `p`.
+fn ground_tint(p: Vec3) -> f32 {
+    let key = StreetGrid::texture(p.x / GROUND_PATCH_M, p.y / GROUND_PATCH_M);
+    lerp(GROUND_TINT, unit(key, 13))
+}
+
+/// The albedo factor of `obj`, keyed by where it stands (to the metre), so a parked object
+/// keeps its tint from scan to scan.
+fn object_tint(obj: &Object) -> f32 {
+    let key = StreetGrid::texture(obj.centre.x, obj.centre.y);
+    if unit(key, 19) < DARK_SHARE {
+        lerp(DARK_TINT, unit(key, 17))
+    } else {
+        lerp(OBJECT_TINT, unit(key, 17))
+    }
 }
 
 /// Glass and windows: returns the final distance and albedo, or `None` for no return.
