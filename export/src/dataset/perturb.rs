@@ -17,6 +17,7 @@ use lidarseg_runtime::projection::ProjectionParams;
 use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use crate::seed::{combine, mix};
+use crate::synth::rng::normal;
 
 /// One way of disturbing a scan. Remission values are on the KITTI scale [0, 1] and
 /// converted with the sensor's `remission_scale`.
@@ -117,14 +118,14 @@ impl Perturbation {
             }
             Self::RemissionNoise(sd) => {
                 for p in points.iter_mut() {
-                    p.remission = (p.remission + sd * scale * gaussian(&mut rng)).clamp(0.0, scale);
+                    p.remission = (p.remission + sd * scale * normal(&mut rng)).clamp(0.0, scale);
                 }
             }
             Self::RangeNoise(sd) => {
                 for p in points.iter_mut() {
                     let r = p.range();
                     if r > 0.0 {
-                        let k = ((r + sd * gaussian(&mut rng)) / r).max(0.0);
+                        let k = ((r + sd * normal(&mut rng)) / r).max(0.0);
                         (p.x, p.y, p.z) = (p.x * k, p.y * k, p.z * k);
                     }
                 }
@@ -149,7 +150,7 @@ impl Perturbation {
             }
             Self::RingElevation(sd) => {
                 let offsets: Vec<f32> = (0..rings)
-                    .map(|_| (sd * gaussian(&mut rng)).to_radians())
+                    .map(|_| (sd * normal(&mut rng)).to_radians())
                     .collect();
                 for p in points.iter_mut() {
                     let shift = offsets[ring_of(p)];
@@ -169,12 +170,6 @@ impl Perturbation {
     pub fn frame_key(sequence: u32, index: u32) -> u64 {
         combine(&[u64::from(sequence), u64::from(index), 0x9e27])
     }
-}
-
-fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
-    let u1: f32 = rng.random::<f32>().max(1e-7);
-    let u2: f32 = rng.random::<f32>();
-    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
 }
 
 impl fmt::Display for Perturbation {
