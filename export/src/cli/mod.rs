@@ -3,6 +3,7 @@
 mod deploy;
 mod eval;
 mod export;
+mod fewshot_args;
 mod finetune;
 mod import;
 mod model_args;
@@ -43,7 +44,8 @@ enum Command {
     /// Labels a split or sequences with a run's checkpoint or a bundle and writes the
     /// predictions in the SemanticKITTI benchmark's layout (raw ids).
     Predict(predict::PredictArgs),
-    /// Adapts a base run to the novel classes from a few scans per class with one method.
+    /// Adapts a base run or a deployed bundle to the novel classes from a few scans per class
+    /// with one method.
     Finetune(finetune::FineTuneArgs),
     /// Runs every method at every shot count on the same shots (resumable) and writes the
     /// paper's Tables I-III and a plot.

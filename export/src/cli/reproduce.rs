@@ -3,19 +3,19 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use lidarseg_export::fewshot::config::FewShotConfig;
 use lidarseg_export::fewshot::method::Method;
 use lidarseg_export::fewshot::reproduce::{Grid, reproduce};
 use lidarseg_export::report::tables::table_one;
 
+use super::fewshot_args::AdaptArgs;
 use super::train::Progress;
 
 /// Arguments of `reproduce`.
 #[derive(Debug, clap::Args)]
 pub struct ReproduceArgs {
-    /// The base run to adapt.
-    #[arg(long)]
-    base: PathBuf,
+    /// The base model and the schedule of every cell.
+    #[command(flatten)]
+    adapt: AdaptArgs,
     /// The dataset root (SemanticKITTI layout).
     #[arg(long)]
     data: PathBuf,
@@ -35,22 +35,12 @@ pub struct ReproduceArgs {
     /// The output directory: one run per cell under `cells/`, the tables and the plot.
     #[arg(long)]
     out: PathBuf,
-    /// The few-shot schedule of every cell.
-    #[arg(long, default_value = "configs/train/fewshot.toml")]
-    config: PathBuf,
-    /// Run exactly this many steps (the config's `steps` and `passes` give way).
-    #[arg(long)]
-    steps: Option<usize>,
 }
 
 /// Runs `reproduce`.
 pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
-    let mut config = FewShotConfig::load(&args.config)?;
-    if let Some(steps) = args.steps {
-        anyhow::ensure!(steps > 0, "--steps must be at least 1");
-        config.optim.steps = steps;
-        config.optim.passes = 0;
-    }
+    let config = args.adapt.schedule()?;
+    let base = args.adapt.base();
     let methods = args
         .methods
         .iter()
@@ -64,7 +54,7 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
     shots.sort_unstable();
     shots.dedup();
     let grid = Grid {
-        base: &args.base,
+        base: &base,
         data: &args.data,
         out: &args.out,
         methods,

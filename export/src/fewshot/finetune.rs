@@ -1,11 +1,13 @@
-//! `finetune`: adapts a base run to the novel classes from a few scans per class with one of
-//! the [methods](super::method), into a run directory that `export` and `eval` read like a base
-//! run (its class table has the novel channels, its model a second head).
+//! `finetune`: adapts a base model (a training run or a deployed bundle, see [`super::base`])
+//! to the novel classes from a few scans per class with one of the [methods](super::method),
+//! into a run directory that `export` and `eval` read like a base run (its class table has the
+//! novel channels, its model a second head).
 //!
-//! The run directory holds the base run's `config.toml`, `model.toml` and `data_stats.toml`
-//! (the data, sensor, network and normalisation it adapts), `classes.toml` (background, base,
-//! novel), `fewshot.toml` (method, shots, seed, base run, schedule), `shots.toml` (the scans
-//! drawn), the final checkpoint, `metrics.jsonl`, and `eval.json` / `eval.md` once finished.
+//! The run directory holds the base's `config.toml`, `model.toml` and `data_stats.toml` (the
+//! data, sensor, network and normalisation it adapts; a bundle's sensor in `sensor.toml`),
+//! `classes.toml` (background, base, novel), `fewshot.toml` (method, shots, seed, base,
+//! schedule), `shots.toml` (the scans drawn, or the labelled scans given), the final
+//! checkpoint, `metrics.jsonl`, and `eval.json` / `eval.md` once finished.
 //!
 //! The frozen base model (the distillation teacher) runs once per augmented batch, in
 //! inference mode; a frozen backbone (`gfss`, `ours-head`) runs in inference mode too, so its
@@ -26,10 +28,13 @@ use lidarseg_runtime::classes::{DatasetClasses, SplitName};
 use lidarseg_runtime::scan::dataset::Frame;
 use lidarseg_runtime::scan::file::ScanReader;
 
+use super::base::{BaseError, BaseModel, BaseSource, Parity};
 use super::config::FewShotConfig;
 use super::init::with_mib_novel_head;
 use super::method::Method;
-use super::shots::{FrameId, ShotError, ShotSelection, draw_shots, scans_containing};
+use super::shots::{
+    FrameId, ShotError, ShotSelection, draw_shots, labelled_shots, scans_containing,
+};
 use crate::dataset::loader::Batch;
 use crate::eval::Evaluator;
 use crate::eval::metrics::Scores;
@@ -38,7 +43,6 @@ use crate::eval::score::confusion;
 use crate::loss::fewshot::teacher_probabilities;
 use crate::loss::{LossError, class_weights};
 use crate::model::{Backbone, ModelError, SegmentationModel};
-use crate::run::checkpoint::SavedRun;
 use crate::run::device::{inference_device, training_device};
 use crate::run::dir::{CheckpointError, RunDir, write_toml};
 use crate::run::prepare::{knn_refiner, prepare, present_frames};
@@ -54,9 +58,12 @@ pub enum FineTuneError {
     /// The base run, the data or the evaluation failed as base training would.
     #[error(transparent)]
     Train(#[from] TrainError),
-    /// The base run or the new run directory could not be used.
+    /// The new run directory could not be used.
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    /// The base model could not be opened, or is not the bundle's networks.
+    #[error(transparent)]
+    Base(#[from] BaseError),
     /// Shots could not be drawn.
     #[error(transparent)]
     Shots(#[from] ShotError),
@@ -67,9 +74,9 @@ pub enum FineTuneError {
     #[error(transparent)]
     Replica(#[from] ReplicaError),
     /// The base model cannot take a novel head.
-    #[error("base run {run}: {source}")]
+    #[error("base {run}: {source}")]
     Model {
-        /// The base run.
+        /// The base run or bundle.
         run: PathBuf,
         /// Why.
         source: ModelError,
@@ -89,7 +96,7 @@ pub struct FewShotRecord {
     pub shots: usize,
     /// The seed of the shots and the training order.
     pub seed: u64,
-    /// The base run adapted.
+    /// The base run or bundle adapted.
     pub base_run: PathBuf,
     /// The schedule used.
     pub config: FewShotConfig,
@@ -98,19 +105,29 @@ pub struct FewShotRecord {
     pub class_weights: Vec<f32>,
 }
 
+/// The scans an adaptation learns from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Shots<'a> {
+    /// This many per novel class, drawn with the job's seed from the dataset's training scans.
+    Drawn(usize),
+    /// Every labelled scan of this directory (SemanticKITTI layout): the scans a user labelled.
+    Labelled(&'a Path),
+}
+
 /// One adaptation run to make.
 #[derive(Debug, Clone)]
 pub struct FineTune<'a> {
-    /// The base run directory.
-    pub base: &'a Path,
-    /// The dataset (the base run's, or another in the same layout).
+    /// The base model.
+    pub base: &'a BaseSource,
+    /// The dataset (the base run's, or another in the same layout): its validation sequence,
+    /// and its training scans where shots are drawn.
     pub data: &'a Path,
     /// The new run directory.
     pub out: &'a Path,
     /// The method.
     pub method: Method,
-    /// Scans per novel class.
-    pub shots: usize,
+    /// The scans to learn from.
+    pub shots: Shots<'a>,
     /// Seed of the shots and of the training order and augmentation.
     pub seed: u64,
     /// The schedule.
@@ -126,6 +143,8 @@ pub struct FineTuneSummary {
     pub shots: ShotSelection,
     /// Seconds of training (without the final validation).
     pub train_seconds: f64,
+    /// For a bundle base: how closely the model read from it reproduced its networks.
+    pub parity: Option<Parity>,
 }
 
 /// Cross-entropy weights per channel of `table` from the few-shot targets of `frames`:
@@ -167,22 +186,33 @@ pub fn finetune(
     job: &FineTune<'_>,
     observer: &mut dyn TrainObserver,
 ) -> Result<FineTuneSummary, FineTuneError> {
-    let base = SavedRun::load(job.base, &training_device())?;
-    let teacher = SavedRun::load(job.base, &inference_device())?.model.valid();
-    let prepared = prepare(&base.config, job.data).map_err(TrainError::from)?;
+    let mut base = BaseModel::open(job.base, &training_device())?;
+    let teacher_base = BaseModel::open(job.base, &inference_device())?;
+    let parity = teacher_base.check_bundle()?;
+    let teacher = teacher_base.model.valid();
     let run = RunDir::create(job.out)?;
     if run.has_state() {
         return Err(FineTuneError::Exists(job.out.to_path_buf()));
     }
+    base.place_sensor(&run)?;
+    let prepared = prepare(&base.config, job.data).map_err(TrainError::from)?;
     let classes = &prepared.classes;
-    let train_frames =
-        present_frames(&prepared, SplitName::Train, job.data).map_err(TrainError::from)?;
     let valid_frames =
         present_frames(&prepared, SplitName::Valid, job.data).map_err(TrainError::from)?;
     let min_points = job.config.min_points;
-    let containing = scans_containing(&train_frames, classes, min_points)?;
-    let shots = draw_shots(&containing, classes, job.shots, job.seed, min_points)?;
-    let frames = shot_frames(&train_frames, &shots);
+    let (frames, shots) = match job.shots {
+        Shots::Drawn(n) => {
+            let train_frames =
+                present_frames(&prepared, SplitName::Train, job.data).map_err(TrainError::from)?;
+            let containing = scans_containing(&train_frames, classes, min_points)?;
+            let shots = draw_shots(&containing, classes, n, job.seed, min_points)?;
+            (shot_frames(&train_frames, &shots), shots)
+        }
+        Shots::Labelled(dir) => {
+            let (frames, shots) = labelled_shots(dir, classes, job.seed, min_points)?;
+            (Arc::from(frames), shots)
+        }
+    };
 
     let table = ClassTable::with_novel(classes);
     let old = table.len() - table.channels_with(ChannelRole::Novel).len();
@@ -191,7 +221,7 @@ pub fn finetune(
     write_run_files(&run, job, &base, &table, &shots, &class_weights)?;
     let weights = Tensor::<1>::from_floats(class_weights.as_slice(), &training_device());
     let model_error = |source| FineTuneError::Model {
-        run: job.base.to_path_buf(),
+        run: job.base.path().to_path_buf(),
         source,
     };
     let model = with_mib_novel_head(base.model, table.len() - old).map_err(model_error)?;
@@ -241,6 +271,7 @@ pub fn finetune(
         scores: evaluation.scores,
         shots,
         train_seconds,
+        parity,
     })
 }
 
@@ -261,13 +292,13 @@ fn shot_frames(train_frames: &[&Frame], shots: &ShotSelection) -> Arc<[Frame]> {
         .collect()
 }
 
-/// Writes what the run is made of into its directory: the base run's config, model shape
-/// and data statistics (the data, sensor, network and normalisation it adapts), the class
-/// table with the novel channels, the shots drawn and the adaptation's own record.
+/// Writes what the run is made of into its directory: the base's config, model shape and
+/// data statistics (the data, sensor, network and normalisation it adapts), the class table
+/// with the novel channels, the shots and the adaptation's own record.
 fn write_run_files(
     run: &RunDir,
     job: &FineTune<'_>,
-    base: &SavedRun,
+    base: &BaseModel,
     table: &ClassTable,
     shots: &ShotSelection,
     class_weights: &[f32],
@@ -279,9 +310,9 @@ fn write_run_files(
         &run.path("fewshot.toml"),
         &FewShotRecord {
             method: job.method.name.to_string(),
-            shots: job.shots,
+            shots: shots.shots,
             seed: job.seed,
-            base_run: job.base.to_path_buf(),
+            base_run: job.base.path().to_path_buf(),
             config: job.config.clone(),
             class_weights: class_weights.to_vec(),
         },

@@ -1,6 +1,8 @@
 //! Few-shot adaptation (the paper's Section III-C): the base model learns the novel classes
 //! from a few labelled scans per class without forgetting the base classes.
 //!
+//! - [`base`]: the model adapted — a base training run, or a deployed bundle read back from its
+//!   ONNX files and checked against tract's run of them;
 //! - [`shots`]: which scans a run may learn from — n per novel class, drawn with a fixed seed
 //!   from the training scans that contain the class, and written into the run;
 //! - [`init`]: the fine-tuned model — the base model plus a novel head initialised the MiB way,
@@ -14,6 +16,7 @@
 //!
 //! The losses are in [`crate::loss::fewshot`]; the schedule in [`config`].
 
+pub mod base;
 pub mod config;
 pub mod finetune;
 pub mod init;

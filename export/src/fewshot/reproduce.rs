@@ -9,8 +9,9 @@
 use std::path::Path;
 use std::time::Instant;
 
+use super::base::BaseSource;
 use super::config::FewShotConfig;
-use super::finetune::{FineTune, FineTuneError, finetune};
+use super::finetune::{FineTune, FineTuneError, Shots, finetune};
 use super::method::Method;
 use crate::eval::metrics::Scores;
 use crate::report::cells::Cell;
@@ -21,8 +22,8 @@ use crate::train::steps::TrainObserver;
 /// The grid to run.
 #[derive(Debug, Clone)]
 pub struct Grid<'a> {
-    /// The base run.
-    pub base: &'a Path,
+    /// The base run or bundle.
+    pub base: &'a BaseSource,
     /// The dataset.
     pub data: &'a Path,
     /// The output directory (cells and tables).
@@ -115,7 +116,7 @@ fn run_cell(
         data: grid.data,
         out: run,
         method,
-        shots,
+        shots: Shots::Drawn(shots),
         seed: grid.seed,
         config: grid.config,
     };

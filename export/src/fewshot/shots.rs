@@ -5,9 +5,12 @@
 //! stray points is no example to learn from; the few-shot config sets it). Each class draws from its own stream seeded by
 //! (seed, class), so the scans chosen for one class do not depend on the others; a scan
 //! chosen for two classes is one scan of the union.
+//!
+//! Scans a user labelled are shots too ([`labelled_shots`]): every labelled scan of a
+//! directory is learnt from, and each class lists the scans that contain it.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -15,7 +18,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use lidarseg_runtime::classes::{DatasetClasses, TrainId};
-use lidarseg_runtime::scan::dataset::Frame;
+use lidarseg_runtime::scan::dataset::{Dataset, DatasetError, Frame};
 use lidarseg_runtime::scan::file::{ScanFileError, ScanReader};
 
 /// Why shots could not be drawn.
@@ -27,6 +30,12 @@ pub enum ShotError {
     /// A training frame has no labels.
     #[error("{0}: training frame without a label file")]
     Unlabelled(PathBuf),
+    /// The directory of labelled scans could not be walked.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// The directory of labelled scans holds none.
+    #[error("{0}: no scans (expected sequences/NN/velodyne/*.bin with labels/*.label beside)")]
+    NoScans(PathBuf),
     /// Fewer scans contain a class than shots were asked for.
     #[error(
         "novel class {name} (train id {train_id}) is in {available} training scans (with >= {min_points} points), fewer than the {shots} shots asked for"
@@ -72,12 +81,15 @@ pub struct ClassShots {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ShotSelection {
-    /// Scans per novel class.
+    /// Scans per novel class (for labelled scans: of the class in the fewest).
     pub shots: usize,
     /// The seed they were drawn with.
     pub seed: u64,
     /// Per novel class, in train-id order.
     pub classes: Vec<ClassShots>,
+    /// The directory of labelled scans they are, when not drawn from the dataset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<PathBuf>,
 }
 
 impl ShotSelection {
@@ -188,7 +200,49 @@ pub fn draw_shots(
         shots,
         seed,
         classes: out,
+        source: None,
     })
+}
+
+/// Every scan of the dataset at `dir` (all its sequences, each scan labelled) as shots: the
+/// frames to learn from, and per novel class the scans holding at least `min_points` of it.
+/// A class that no scan holds has no shots; the adaptation still gives it a channel.
+pub fn labelled_shots(
+    dir: &Path,
+    classes: &DatasetClasses,
+    seed: u64,
+    min_points: usize,
+) -> Result<(Vec<Frame>, ShotSelection), ShotError> {
+    let dataset = Dataset::open(dir)?;
+    let frames: Vec<Frame> = dataset
+        .sequences()
+        .iter()
+        .flat_map(|s| s.frames.iter().cloned())
+        .collect();
+    if frames.is_empty() {
+        return Err(ShotError::NoScans(dir.to_path_buf()));
+    }
+    let refs: Vec<&Frame> = frames.iter().collect();
+    let containing = scans_containing(&refs, classes, min_points)?;
+    let per_class: Vec<ClassShots> = containing
+        .into_iter()
+        .map(|(train_id, frames)| ClassShots {
+            train_id,
+            name: classes.name(train_id).to_string(),
+            available: frames.len(),
+            frames,
+        })
+        .collect();
+    let shots = per_class.iter().map(|c| c.frames.len()).min().unwrap_or(0);
+    Ok((
+        frames,
+        ShotSelection {
+            shots,
+            seed,
+            classes: per_class,
+            source: Some(dir.to_path_buf()),
+        },
+    ))
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@
 
 pub mod graph;
 pub mod model;
+pub mod read;
 #[cfg(test)]
 mod reference;
 #[cfg(test)]

@@ -147,7 +147,7 @@ mod parity {
     use crate::onnx::graph::encode;
     use crate::onnx::model::{backbone_graph, head_graph};
 
-    fn tiny() -> ModelConfig {
+    pub(super) fn tiny() -> ModelConfig {
         ModelConfig {
             context_blocks: 2,
             ..ModelConfig::tiny()
@@ -156,7 +156,7 @@ mod parity {
 
     /// A model whose BatchNorm running statistics have moved away from (0, 1), as after
     /// training: a few training-mode forwards on an autodiff device.
-    fn trained_like(config: &ModelConfig, heads: &[usize]) -> SegmentationModel {
+    pub(super) fn trained_like(config: &ModelConfig, heads: &[usize]) -> SegmentationModel {
         let d = Device::flex().autodiff();
         d.seed(11);
         let mut model = SegmentationModel::new(config, heads[0], &d).unwrap();
@@ -209,5 +209,97 @@ mod parity {
     #[test]
     fn tract_runs_the_exported_adapted_model_as_burn_does() {
         check(&[16, 4]);
+    }
+}
+
+mod read_back {
+    use burn::tensor::{Device, Distribution, Tensor};
+
+    use super::parity::{tiny, trained_like};
+    use crate::onnx::graph::encode;
+    use crate::onnx::model::{backbone_graph, head_graph};
+    use crate::onnx::read::{GraphLayers, ReadError, read_model};
+
+    fn graphs(heads: &[usize]) -> (crate::model::SegmentationModel, Vec<u8>, Vec<u8>) {
+        let model = trained_like(&tiny(), heads);
+        let backbone = encode(&backbone_graph(&model.backbone, 16, 64).unwrap());
+        let head = encode(&head_graph(&model.heads, 16, 64).unwrap());
+        (model, backbone, head)
+    }
+
+    /// A model read back from its graphs has its config and computes exactly what it computed,
+    /// and writes the same bytes again (so a head trained on it names the same backbone).
+    #[test]
+    fn a_written_model_reads_back_exactly() {
+        for heads in [vec![16], vec![16, 4]] {
+            let (model, backbone, head) = graphs(&heads);
+            let d = Device::flex();
+            let (read, config) = read_model(
+                &GraphLayers::decode("backbone.onnx", &backbone).unwrap(),
+                &GraphLayers::decode("head.onnx", &head).unwrap(),
+                &heads,
+                tiny().dropout,
+                &d,
+            )
+            .unwrap();
+            assert_eq!(config, tiny());
+            let x = Tensor::<4>::random([1, 5, 16, 64], Distribution::Normal(0.0, 1.5), &d);
+            let diff: f32 = (read.forward(x.clone()) - model.forward(x))
+                .abs()
+                .max()
+                .into_scalar();
+            assert_eq!(diff, 0.0, "heads {heads:?}");
+            assert_eq!(
+                encode(&backbone_graph(&read.backbone, 16, 64).unwrap()),
+                backbone
+            );
+            assert_eq!(encode(&head_graph(&read.heads, 16, 64).unwrap()), head);
+        }
+    }
+
+    fn refused<T>(result: Result<T, ReadError>) -> ReadError {
+        match result {
+            Ok(_) => panic!("read a graph that is not the network"),
+            Err(e) => e,
+        }
+    }
+
+    #[test]
+    fn graphs_that_are_not_the_network_are_refused_naming_the_layer() {
+        let (_, backbone, head) = graphs(&[16]);
+        let d = Device::flex();
+        let backbone_layers = GraphLayers::decode("backbone.onnx", &backbone).unwrap();
+        let head_layers = GraphLayers::decode("head.onnx", &head).unwrap();
+
+        let err = refused(read_model(
+            &backbone_layers,
+            &head_layers,
+            &[12, 5],
+            0.2,
+            &d,
+        ));
+        assert!(
+            matches!(err, ReadError::Tensor { ref layer, .. } if layer == "head"),
+            "{err}"
+        );
+        let msg = err.to_string();
+        assert!(
+            msg.contains("head.onnx") && msg.contains("[17, 6, 1, 1]"),
+            "{msg}"
+        );
+
+        // The head graph offered as the backbone: no stem.
+        let err = refused(read_model(&head_layers, &head_layers, &[16], 0.2, &d));
+        assert!(
+            matches!(err, ReadError::MissingLayer { ref layer, .. } if layer == "context0.shortcut"),
+            "{err}"
+        );
+
+        // A truncated file.
+        let err = refused(GraphLayers::decode(
+            "backbone.onnx",
+            &backbone[..backbone.len() / 2],
+        ));
+        assert!(matches!(err, ReadError::Decode { .. }), "{err}");
     }
 }

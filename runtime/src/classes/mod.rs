@@ -140,6 +140,17 @@ pub enum Role {
     Novel,
 }
 
+impl Role {
+    /// The role's name as configs and reports write it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Ignored => "ignored",
+            Role::Base => "base",
+            Role::Novel => "novel",
+        }
+    }
+}
+
 impl DatasetClasses {
     /// Reads and validates the dataset config at `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {

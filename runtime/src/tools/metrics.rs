@@ -31,6 +31,11 @@ impl ConfusionMatrix {
         }
     }
 
+    /// An empty matrix of the same classes and ignore id (e.g. to tally a part of the scans).
+    pub fn empty_like(&self) -> Self {
+        Self::new(self.classes, self.ignore)
+    }
+
     /// Adds one scan's per-point ground truth and predictions (equal lengths; ids outside
     /// the table are counted as the ignore id).
     pub fn add(&mut self, truth: &[TrainId], predicted: &[TrainId]) {
@@ -242,11 +247,7 @@ impl Scores {
     pub fn to_markdown(&self) -> String {
         let mut s = String::from("| class | role | IoU |\n|---|---|---:|\n");
         for c in &self.classes {
-            let role = match c.role {
-                Role::Base => "base",
-                Role::Novel => "novel",
-                Role::Ignored => "ignored",
-            };
+            let role = c.role.name();
             let iou = c.iou.map_or("-".to_string(), |v| format!("{v:.1}"));
             s.push_str(&format!("| {} | {role} | {iou} |\n", c.name));
         }

@@ -1,32 +1,41 @@
-//! Few-shot adaptation end to end on a tiny base run: every method trains a few steps into a
-//! run directory that exports and evaluates like a base run; the methods that freeze the
-//! backbone leave it exactly the base model's, the others change it.
+//! Few-shot adaptation end to end. From the committed tiny bundle (`tests/fixtures/tiny-base`,
+//! as a deployed bundle is adapted): every method reads it back, checks the result against
+//! tract's run of the bundle and trains a few steps into a run directory that exports and
+//! evaluates like a base run; the methods that freeze the backbone leave it exactly the
+//! bundle's, and `ours-head` exports a head for the bundle's own backbone. From a base run:
+//! the same export contract. From scans a user labelled: every one of them is learnt from.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Distribution, Tensor};
 
 use lidarseg_export::bundle::run::{ExportOptions, export_run};
+use lidarseg_export::fewshot::base::{BaseError, BaseModel, BaseSource, PARITY_LIMIT};
 use lidarseg_export::fewshot::config::FewShotConfig;
-use lidarseg_export::fewshot::finetune::{FineTune, FineTuneError, finetune};
+use lidarseg_export::fewshot::finetune::{FineTune, FineTuneError, Shots, finetune};
 use lidarseg_export::fewshot::method::{METHODS, Method};
 use lidarseg_export::fewshot::shots::ShotSelection;
 use lidarseg_export::run::checkpoint::SavedRun;
 use lidarseg_export::run::dir::read_toml;
-use lidarseg_export::train::base::train_base;
-use lidarseg_runtime::bundle::manifest::BundleKind;
+use lidarseg_runtime::bundle::manifest::{BundleKind, Manifest};
+use lidarseg_runtime::bundle::verify::verify;
 
-use super::train_base::{Recorder, config, tiny_dataset};
+use super::train_base::{Recorder, config_file, tiny_base_run, tiny_dataset};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The committed tiny base bundle.
+fn tiny_bundle() -> PathBuf {
+    repo().join("tests/fixtures/tiny-base")
+}
 
 fn max_abs_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
     (a - b).abs().max().into_scalar()
 }
 
-fn export(
-    run: &Path,
-    out: &Path,
-    kind: BundleKind,
-) -> lidarseg_runtime::bundle::manifest::Manifest {
+fn export(run: &Path, out: &Path, kind: BundleKind) -> Manifest {
     let options = ExportOptions {
         id: None,
         version: 2,
@@ -36,51 +45,60 @@ fn export(
     export_run(run, out, &options).unwrap()
 }
 
-#[test]
-fn every_method_adapts_and_only_the_frozen_backbones_stay_the_base_models() {
-    let dir = tempfile::tempdir().unwrap();
-    // Seed 2 puts every novel class into sequence 00 (motorcyclists with a few points only).
-    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
-    let base = dir.path().join("base");
-    train_base(
-        &config(dir.path(), &sensor, 1),
-        &data,
-        &base,
-        false,
-        &mut Recorder::default(),
-    )
-    .unwrap();
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let mut schedule = FewShotConfig::load(&repo.join("configs/train/fewshot.toml")).unwrap();
+/// A few steps of the repository's few-shot schedule.
+fn schedule() -> FewShotConfig {
+    let mut schedule = FewShotConfig::load(&repo().join("configs/train/fewshot.toml")).unwrap();
     schedule.optim.steps = 2;
     schedule.optim.passes = 0;
     schedule.optim.lr = 0.05;
     schedule.crop_width = 128;
     schedule.min_points = 1;
+    schedule
+}
+
+#[test]
+fn every_method_adapts_the_committed_bundle_and_only_the_frozen_backbones_stay_its_own() {
+    let dir = tempfile::tempdir().unwrap();
+    // Seed 2 puts every novel class into sequence 00 (motorcyclists with a few points only).
+    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
+    // The base config names the class file (by absolute path) and the dropout.
+    let base_config = config_file(dir.path(), &sensor, 1);
+    let source = BaseSource::Bundle {
+        dir: tiny_bundle(),
+        config: base_config.clone(),
+    };
+    let schedule = schedule();
 
     let device = Device::flex();
     device.seed(11);
     let x = Tensor::<4>::random([1, 5, 16, 256], Distribution::Normal(0.0, 1.5), &device);
-    let base_model = SavedRun::load(&base, &device).unwrap().model;
-    let base_features = base_model.backbone_forward(x.clone());
-    let base_logits = base_model.forward(x.clone());
+    let base = BaseModel::open(&source, &device).unwrap();
+    let parity = base.check_bundle().unwrap().unwrap();
+    assert!(
+        parity.features <= PARITY_LIMIT && parity.logits <= PARITY_LIMIT,
+        "{parity:?}"
+    );
+    let base_features = base.model.backbone_forward(x.clone());
+    let base_logits = base.model.forward(x.clone());
 
     for method in METHODS {
         let out = dir.path().join(method.name);
         let job = FineTune {
-            base: &base,
+            base: &source,
             data: &data,
             out: &out,
             method,
-            shots: 1,
+            shots: Shots::Drawn(1),
             seed: 3,
             config: &schedule,
         };
         let summary = finetune(&job, &mut Recorder::default()).unwrap();
+        assert_eq!(summary.parity, Some(parity), "{method}");
         assert_eq!(summary.scores.classes.len(), 19, "{method}");
         let saved = SavedRun::load(&out, &device).unwrap();
         assert_eq!(saved.model.heads.len(), 2, "{method}");
         assert_eq!(saved.model.classes(), 20, "{method}");
+        assert_eq!(saved.model_config, base.model_config, "{method}");
         let moved = max_abs_diff(
             saved.model.backbone_forward(x.clone()),
             base_features.clone(),
@@ -108,25 +126,26 @@ fn every_method_adapts_and_only_the_frozen_backbones_stay_the_base_models() {
 
     // A finished run is not redone.
     let job = FineTune {
-        base: &base,
+        base: &source,
         data: &data,
         out: &dir.path().join("ours"),
         method: Method::named("ours").unwrap(),
-        shots: 1,
+        shots: Shots::Drawn(1),
         seed: 3,
         config: &schedule,
     };
     let err = finetune(&job, &mut Recorder::default()).unwrap_err();
     assert!(matches!(err, FineTuneError::Exists(_)), "{err}");
 
-    // `ours-head` exports as a head for the base bundle's backbone.
-    let base_bundle = export(&base, &dir.path().join("base-bundle"), BundleKind::Full);
+    // `ours-head` exports as a head for the served bundle's own backbone; `ours` does not.
+    let served = verify(&tiny_bundle()).unwrap().manifest;
     let head = export(
         &dir.path().join("ours-head"),
         &dir.path().join("ours-head-bundle"),
         BundleKind::HeadOnly,
     );
-    assert_eq!(head.bundle.backbone_id, base_bundle.bundle.backbone_id);
+    assert_eq!(head.bundle.backbone_id, served.bundle.backbone_id);
+    assert_eq!(head.sensor, served.sensor);
     assert_eq!(head.classes.len(), 20);
     assert_eq!(head.training.method, "ours-head");
     assert_eq!(head.training.shots, 1);
@@ -135,5 +154,104 @@ fn every_method_adapts_and_only_the_frozen_backbones_stay_the_base_models() {
         &dir.path().join("ours-bundle"),
         BundleKind::Full,
     );
-    assert_ne!(tuned.bundle.backbone_id, base_bundle.bundle.backbone_id);
+    assert_ne!(tuned.bundle.backbone_id, served.bundle.backbone_id);
+
+    // Neither of them is a base to adapt, nor is a bundle whose files were changed.
+    let open = |bundle: &Path| {
+        let source = BaseSource::Bundle {
+            dir: bundle.to_path_buf(),
+            config: base_config.clone(),
+        };
+        match BaseModel::open(&source, &device) {
+            Ok(_) => panic!("{} opened as a base", bundle.display()),
+            Err(e) => e,
+        }
+    };
+    let err = open(&dir.path().join("ours-head-bundle"));
+    assert!(
+        matches!(err, BaseError::NotABase { .. }) && err.to_string().contains("head-only"),
+        "{err}"
+    );
+    let err = open(&dir.path().join("ours-bundle"));
+    assert!(
+        matches!(err, BaseError::NotABase { .. }) && err.to_string().contains("novel"),
+        "{err}"
+    );
+    let tampered = dir.path().join("tampered");
+    std::fs::create_dir(&tampered).unwrap();
+    for file in ["manifest.toml", "backbone.onnx", "head.onnx"] {
+        std::fs::copy(tiny_bundle().join(file), tampered.join(file)).unwrap();
+    }
+    let mut bytes = std::fs::read(tampered.join("head.onnx")).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(tampered.join("head.onnx"), bytes).unwrap();
+    let err = open(&tampered);
+    assert!(
+        matches!(err, BaseError::Bundle(_)) && err.to_string().contains("head.onnx"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_base_run_and_labelled_scans_adapt_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
+    let base = tiny_base_run(dir.path(), &sensor, &data, 1, "base");
+    let source = BaseSource::Run(base.clone());
+    // The scans a user labelled: sequence 00 of the dataset, in a directory of its own.
+    let labelled = dir.path().join("labelled");
+    let from = data.join("sequences/00");
+    let to = labelled.join("sequences/00");
+    for sub in ["velodyne", "labels"] {
+        std::fs::create_dir_all(to.join(sub)).unwrap();
+        for entry in std::fs::read_dir(from.join(sub)).unwrap() {
+            let path = entry.unwrap().path();
+            std::fs::copy(&path, to.join(sub).join(path.file_name().unwrap())).unwrap();
+        }
+    }
+    let out = dir.path().join("ours-head");
+    let job = FineTune {
+        base: &source,
+        data: &data,
+        out: &out,
+        method: Method::named("ours-head").unwrap(),
+        shots: Shots::Labelled(&labelled),
+        seed: 3,
+        config: &schedule(),
+    };
+    let summary = finetune(&job, &mut Recorder::default()).unwrap();
+    assert_eq!(summary.parity, None);
+    assert_eq!(summary.shots.frames().len(), 8, "every labelled scan");
+    assert_eq!(summary.shots.source.as_deref(), Some(labelled.as_path()));
+    assert!(summary.shots.classes.iter().all(|c| !c.frames.is_empty()));
+    let recorded: ShotSelection = read_toml(&out.join("shots.toml")).unwrap();
+    assert_eq!(recorded, summary.shots);
+
+    let base_bundle = export(&base, &dir.path().join("base-bundle"), BundleKind::Full);
+    let head = export(&out, &dir.path().join("head-bundle"), BundleKind::HeadOnly);
+    assert_eq!(head.bundle.backbone_id, base_bundle.bundle.backbone_id);
+    assert_eq!(head.training.shots as usize, summary.shots.shots);
+}
+
+/// Writes `tests/fixtures/tiny-base` anew (run it after a change of the ONNX writer or of the
+/// bundle format): `cargo test --release -p lidarseg-tests --test e2e -- --ignored
+/// write_the_committed_tiny_bundle`.
+#[test]
+#[ignore = "writes the committed fixture"]
+fn write_the_committed_tiny_bundle() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
+    let base = tiny_base_run(dir.path(), &sensor, &data, 2, "tiny-base");
+    let fixture = tiny_bundle();
+    if fixture.exists() {
+        std::fs::remove_dir_all(&fixture).unwrap();
+    }
+    let options = ExportOptions {
+        id: Some("tiny-base".to_string()),
+        version: 1,
+        kind: BundleKind::Full,
+        sensor: None,
+    };
+    export_run(&base, &fixture, &options).unwrap();
 }

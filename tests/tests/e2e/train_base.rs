@@ -60,7 +60,8 @@ pub(super) fn tiny_dataset(dir: &Path, frames: u32, seed: u64) -> (PathBuf, Path
     (sensor_path, data)
 }
 
-pub(super) fn config(dir: &Path, sensor: &Path, epochs: usize) -> TrainConfig {
+/// The tiny model's training config for `epochs` epochs, written into `dir`: its path.
+pub(super) fn config_file(dir: &Path, sensor: &Path, epochs: usize) -> PathBuf {
     let text = format!(
         r#"
 seed = 3
@@ -107,7 +108,32 @@ knn = true
     );
     let path = dir.join(format!("train-{epochs}.toml"));
     std::fs::write(&path, text).unwrap();
-    TrainConfig::load(&path).unwrap()
+    path
+}
+
+/// A base run of the tiny model trained `epochs` epochs on `data` into `dir/name`.
+pub(super) fn tiny_base_run(
+    dir: &Path,
+    sensor: &Path,
+    data: &Path,
+    epochs: usize,
+    name: &str,
+) -> PathBuf {
+    let run = dir.join(name);
+    train_base(
+        &config(dir, sensor, epochs),
+        data,
+        &run,
+        false,
+        &mut Recorder::default(),
+    )
+    .unwrap();
+    run
+}
+
+/// The tiny model's training config for `epochs` epochs (see [`config_file`]).
+pub(super) fn config(dir: &Path, sensor: &Path, epochs: usize) -> TrainConfig {
+    TrainConfig::load(&config_file(dir, sensor, epochs)).unwrap()
 }
 
 #[test]

@@ -13,7 +13,7 @@ mod vehicle;
 use clap::{Parser, Subcommand};
 
 use serving::{control, inspect, project, serve};
-use vehicle::{demo, replay};
+use vehicle::{adapt, demo, replay};
 
 /// Few-shot LiDAR semantic segmentation on the vehicle.
 #[derive(Debug, Parser)]
@@ -62,6 +62,7 @@ fn main() -> anyhow::Result<()> {
         Command::Serve(args) => serve::run(args),
         Command::Replay(args) => replay::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Demo(args) if args.adapt.adapt => adapt::run(args),
         Command::Demo(args) => demo::run(args),
         Command::Status(args) => control::status(args),
         Command::Load(args) => control::load(args),

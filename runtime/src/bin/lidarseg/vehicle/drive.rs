@@ -2,7 +2,7 @@
 //! over iceoryx2 as a vehicle would, receives the runtime's labels, and tallies latency and
 //! scores against the ground truth.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -30,7 +30,8 @@ pub struct DriveOptions {
     pub max_points: usize,
     /// How long to wait for the runtime's class table before the first scan.
     pub wait_for_runtime: Duration,
-    /// Keep the points and labels of this scan (for a picture).
+    /// Keep the points and labels of this scan of the source, each time it is labelled by
+    /// another bundle version (for a picture before and after a swap).
     pub keep: Option<usize>,
     /// Print a progress line every second.
     pub progress: bool,
@@ -69,10 +70,13 @@ pub struct DriveReport {
     pub stages: Vec<Histogram>,
     /// Point-wise confusion over the labelled scans.
     pub matrix: ConfusionMatrix,
+    /// The same, per version of the bundle that labelled the scans.
+    pub by_version: BTreeMap<u32, ConfusionMatrix>,
     /// The runtime's class table when the drive started.
     pub served: ClassesMessage,
-    /// The scan asked for by [`DriveOptions::keep`], if it was labelled.
-    pub kept: Option<KeptScan>,
+    /// The scan asked for by [`DriveOptions::keep`], as the last time each bundle version
+    /// labelled it.
+    pub kept: BTreeMap<u32, KeptScan>,
     /// Every labels message received, in order.
     pub log: Vec<LabelledScan>,
     /// Prediction files written ([`DriveOptions::save_predictions`]).
@@ -125,6 +129,35 @@ struct Tally {
 }
 
 impl Tally {
+    /// Nothing received yet from the runtime that serves `served`.
+    fn new(classes: &DatasetClasses, served: ClassesMessage, options: &DriveOptions) -> Self {
+        Tally {
+            report: DriveReport {
+                sent: 0,
+                labelled: 0,
+                late: 0,
+                errors: 0,
+                mismatched: 0,
+                dropped: 0,
+                stale: 0,
+                end_to_end: Histogram::new(),
+                stages: (0..stage::COUNT).map(|_| Histogram::new()).collect(),
+                matrix: ConfusionMatrix::new(classes.num_train(), classes.ignore_id()),
+                by_version: BTreeMap::new(),
+                served,
+                kept: BTreeMap::new(),
+                log: Vec::with_capacity(options.scans),
+                saved: 0,
+            },
+            writer: options
+                .save_predictions
+                .as_deref()
+                .map(|root| PredictionWriter::new(root, classes)),
+            pending: HashMap::new(),
+            sent_log: Vec::with_capacity(options.scans),
+        }
+    }
+
     fn take(&mut self, sample: &LabelsSample) -> anyhow::Result<()> {
         let received = now_ns();
         let h = *sample.user_header();
@@ -172,15 +205,22 @@ impl Tally {
             return Ok(());
         }
         r.matrix.add(&pending.truth, labels);
+        r.by_version
+            .entry(h.bundle_version)
+            .or_insert_with(|| r.matrix.empty_like())
+            .add(&pending.truth, labels);
         if let (Some(writer), Some((sequence, index))) = (&mut self.writer, pending.frame) {
             writer.write(sequence, index, labels)?;
             r.saved += 1;
         }
         if let Some(points) = pending.points {
-            r.kept = Some(KeptScan {
-                points,
-                labels: labels.to_vec(),
-            });
+            r.kept.insert(
+                h.bundle_version,
+                KeptScan {
+                    points,
+                    labels: labels.to_vec(),
+                },
+            );
         }
         Ok(())
     }
@@ -253,6 +293,16 @@ pub fn drive(
     classes: &DatasetClasses,
     options: &DriveOptions,
 ) -> anyhow::Result<DriveReport> {
+    drive_until(source, classes, options, &|_| false)
+}
+
+/// [`drive`], sending no further scan once `stop` holds for what was received so far.
+pub fn drive_until(
+    source: &mut ScanSource,
+    classes: &DatasetClasses,
+    options: &DriveOptions,
+    stop: &dyn Fn(&DriveReport) -> bool,
+) -> anyhow::Result<DriveReport> {
     anyhow::ensure!(
         options.rate.is_finite() && options.rate > 0.0,
         "--rate {} must be a positive number of scans per second",
@@ -268,36 +318,17 @@ pub fn drive(
         options.max_points,
         0,
     )?;
-    let mut tally = Tally {
-        report: DriveReport {
-            sent: 0,
-            labelled: 0,
-            late: 0,
-            errors: 0,
-            mismatched: 0,
-            dropped: 0,
-            stale: 0,
-            end_to_end: Histogram::new(),
-            stages: (0..stage::COUNT).map(|_| Histogram::new()).collect(),
-            matrix: ConfusionMatrix::new(classes.num_train(), classes.ignore_id()),
-            served,
-            kept: None,
-            log: Vec::with_capacity(options.scans),
-            saved: 0,
-        },
-        writer: options
-            .save_predictions
-            .as_deref()
-            .map(|root| PredictionWriter::new(root, classes)),
-        pending: HashMap::new(),
-        sent_log: Vec::with_capacity(options.scans),
-    };
+    let mut tally = Tally::new(classes, served, options);
     let (mut points, mut truth) = (Vec::new(), Vec::new());
     let period = Duration::from_secs_f64(1.0 / options.rate);
     let start = Instant::now();
     let mut last_print = start;
     let mut last_sent = None;
+    let distinct = source.distinct().max(1);
     for i in 0..options.scans {
+        if stop(&tally.report) {
+            break;
+        }
         let due = start + period.mul_f64(i as f64);
         // A sensor driver has its next scan ready; this one reads it from disk. It does so
         // once the runtime has answered the last scan (or shortly before this one is due),
@@ -317,7 +348,7 @@ pub fn drive(
             Pending {
                 truth: truth.clone(),
                 frame: source.frame_id(i),
-                points: (options.keep == Some(i)).then(|| points.clone()),
+                points: (options.keep == Some(i % distinct)).then(|| points.clone()),
             },
         );
         if options.progress && last_print.elapsed() >= Duration::from_secs(1) {

@@ -1,7 +1,9 @@
 //! The vehicle side, for trying the runtime without a vehicle: `replay` drives a dataset
 //! sequence through a running runtime in real time, `demo` does the whole system in one
-//! command, and both print what they saw ([`report`]).
+//! command (with `--adapt`, adapting the served model live: [`adapt`]), and both print what
+//! they saw ([`report`]).
 
+pub mod adapt;
 pub mod demo;
 pub mod drive;
 pub mod replay;
