@@ -82,9 +82,12 @@ pub fn build_bundle(
     let head = encode(&head_graph(&model.heads, h, w)?);
     let backbone_id = sha256_hex(&backbone);
     let mut files = BTreeMap::new();
+    let mut sizes = BTreeMap::new();
     files.insert(HEAD_FILE.to_string(), sha256_hex(&head));
+    sizes.insert(HEAD_FILE.to_string(), head.len() as u64);
     let backbone_spec = (kind == BundleKind::Full).then(|| {
         files.insert(BACKBONE_FILE.to_string(), backbone_id.clone());
+        sizes.insert(BACKBONE_FILE.to_string(), backbone.len() as u64);
         NetworkSpec {
             file: BACKBONE_FILE.to_string(),
             input_name: INPUT.to_string(),
@@ -115,6 +118,7 @@ pub fn build_bundle(
         },
         classes: meta.classes,
         files,
+        sizes,
         training: meta.training,
     };
     let text =

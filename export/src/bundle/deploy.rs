@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use lidarseg_runtime::bundle::manifest::MANIFEST_FILE;
+use lidarseg_runtime::bundle::signature::SIGNATURE_FILE;
 use lidarseg_runtime::bundle::verify::{BundleError, verify};
 use lidarseg_runtime::ipc::control::{ControlClient, ControlError};
 use lidarseg_runtime::ipc::services::ServiceNames;
@@ -67,12 +68,18 @@ pub struct Deployed {
     pub answer: ControlResponse,
 }
 
-/// The bundle's files as (name, bytes): the manifest and every file it lists.
+/// The bundle's files as (name, bytes): the manifest, its signature when there is one, and
+/// every file it lists.
 fn files_of(
     bundle: &Path,
     listed: impl Iterator<Item = String>,
 ) -> Result<Vec<(String, Vec<u8>)>, DeployError> {
+    let signature = bundle
+        .join(SIGNATURE_FILE)
+        .is_file()
+        .then(|| SIGNATURE_FILE.to_string());
     std::iter::once(MANIFEST_FILE.to_string())
+        .chain(signature)
         .chain(listed)
         .map(|name| {
             let path = bundle.join(&name);
@@ -96,7 +103,8 @@ pub fn deploy(bundle: &Path, options: &DeployOptions) -> Result<Deployed, Deploy
     let files = files_of(bundle, verified.manifest.files.keys().cloned())?;
     let reused = if dir.exists() {
         let present = verify(&dir).ok().map(|v| v.manifest);
-        if present.as_ref() != Some(&verified.manifest) {
+        let signature = |d: &Path| std::fs::read(d.join(SIGNATURE_FILE)).ok();
+        if present.as_ref() != Some(&verified.manifest) || signature(&dir) != signature(bundle) {
             return Err(DeployError::NameTaken(dir));
         }
         true

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use lidarseg_export::bundle::run::{ExportOptions, export_run};
+use lidarseg_export::bundle::sign::{read_secret_key, sign_bundle};
 use lidarseg_runtime::bundle::manifest::BundleKind;
 
 /// Arguments of `export`.
@@ -28,10 +29,15 @@ pub struct ExportArgs {
     /// its image size, field of view and remission scale go into the manifest.
     #[arg(long)]
     sensor: Option<PathBuf>,
+    /// Sign the bundle with this secret key file (from `keygen`) for runtimes that serve only
+    /// signed bundles.
+    #[arg(long)]
+    sign_key: Option<PathBuf>,
 }
 
 /// Runs `export`.
 pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
+    let key = args.sign_key.as_deref().map(read_secret_key).transpose()?;
     let options = ExportOptions {
         id: args.id.clone(),
         version: args.version,
@@ -60,5 +66,10 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
         flops as f64 / 1e9,
         manifest.bundle.backbone_id
     );
+    if let Some(key) = &key {
+        let public = sign_bundle(&args.out, key)
+            .with_context(|| format!("signing {}", args.out.display()))?;
+        println!("signed it with key {public}");
+    }
     Ok(())
 }

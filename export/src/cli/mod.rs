@@ -6,6 +6,7 @@ mod export;
 mod fewshot_args;
 mod finetune;
 mod import;
+mod keys;
 mod model_args;
 mod predict;
 mod render;
@@ -55,6 +56,11 @@ enum Command {
     /// Copies a bundle atomically into a running runtime's bundle root and asks it to load
     /// the bundle; prints the runtime's answer.
     Deploy(deploy::DeployArgs),
+    /// Makes an Ed25519 key pair for signing bundles.
+    Keygen(keys::KeygenArgs),
+    /// Signs bundles (writes their manifest.sig) so that a runtime trusting the key serves
+    /// them.
+    Sign(keys::SignArgs),
 }
 
 /// Runs the parsed command.
@@ -71,5 +77,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Export(a) => export::run(&a),
         Command::Deploy(a) => deploy::run(&a),
+        Command::Keygen(a) => keys::run_keygen(&a),
+        Command::Sign(a) => keys::run_sign(&a),
     }
 }

@@ -42,6 +42,10 @@ pub struct Manifest {
     pub classes: ClassTable,
     /// sha256 (lower-case hex) of every file of the bundle but the manifest.
     pub files: BTreeMap<String, String>,
+    /// Size in bytes of every file of `files` (bundles written before sizes were listed
+    /// have none): a file of another size is refused before it is read.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub sizes: BTreeMap<String, u64>,
     /// The training run that made the bundle.
     pub training: TrainingInfo,
 }

@@ -1,8 +1,10 @@
 //! Reading and verifying a bundle directory before anything from it is served.
 //!
 //! A bundle is refused, with the reason, when its manifest is unreadable, of an unknown
-//! format version, has unknown keys or impossible values; when a file is missing, unlisted
-//! or its sha256 differs; when a network does not load or its shapes disagree with the
+//! format version, has unknown keys or impossible values; when a file is missing, unlisted,
+//! not a regular file, or its size or sha256 differs; when the policy asks for a signature
+//! by a trusted key and `manifest.sig` is missing or does not match (see
+//! [`super::signature`]); when a network does not load or its shapes disagree with the
 //! manifest or the sensor; when the head's outputs disagree with the class table. File bytes
 //! are hashed and loaded from the same read, so what is verified is what is served.
 
@@ -14,83 +16,11 @@ use serde::Deserialize;
 use crate::config::{InvalidValue, parse_toml};
 use crate::projection::{CHANNEL_NAMES, CHANNELS};
 
+pub use super::error::BundleError;
 use super::hash::sha256_hex;
 use super::manifest::{BundleKind, FORMAT_VERSION, MANIFEST_FILE, Manifest, NetworkSpec};
-
-/// Why a bundle was refused.
-#[derive(Debug, thiserror::Error)]
-pub enum BundleError {
-    /// A file of the bundle could not be read.
-    #[error("bundle {bundle}: cannot read {file}: {source}")]
-    Read {
-        /// The bundle directory.
-        bundle: PathBuf,
-        /// The file.
-        file: String,
-        /// The operating system's reason.
-        source: std::io::Error,
-    },
-    /// The manifest is not valid TOML for the manifest schema.
-    #[error("bundle {bundle}: {message}")]
-    Manifest {
-        /// The bundle directory.
-        bundle: PathBuf,
-        /// What the parser found, naming the key.
-        message: String,
-    },
-    /// The manifest's format version is not one this runtime reads.
-    #[error(
-        "bundle {bundle}: manifest format_version {found} is not supported (this runtime reads {supported})"
-    )]
-    UnknownFormat {
-        /// The bundle directory.
-        bundle: PathBuf,
-        /// The version found.
-        found: i64,
-        /// The version this runtime reads.
-        supported: u32,
-    },
-    /// A manifest value is impossible.
-    #[error("bundle {bundle}: manifest key `{key}`: {reason}")]
-    Invalid {
-        /// The bundle directory.
-        bundle: PathBuf,
-        /// The key.
-        key: String,
-        /// Why.
-        reason: String,
-    },
-    /// A file listed by the manifest is missing.
-    #[error("bundle {bundle}: {file} is listed in the manifest but missing")]
-    MissingFile {
-        /// The bundle directory.
-        bundle: PathBuf,
-        /// The file.
-        file: String,
-    },
-    /// A file's content differs from the hash the manifest lists.
-    #[error("bundle {bundle}: {file} has sha256 {actual}, the manifest lists {expected}")]
-    HashMismatch {
-        /// The bundle directory.
-        bundle: PathBuf,
-        /// The file.
-        file: String,
-        /// The hash in the manifest.
-        expected: String,
-        /// The hash of the file.
-        actual: String,
-    },
-}
-
-impl BundleError {
-    fn invalid(bundle: &Path, e: InvalidValue) -> Self {
-        Self::Invalid {
-            bundle: bundle.to_path_buf(),
-            key: e.key,
-            reason: e.reason,
-        }
-    }
-}
+use super::read::{DEFAULT_MAX_FILE_BYTES, MAX_MANIFEST_BYTES, read_file};
+use super::signature::{MAX_SIGNATURE_BYTES, SIGNATURE_FILE, Signed, Trust, check};
 
 /// A bundle whose manifest is valid and whose files match their hashes, with the bytes of
 /// its networks as read and hashed.
@@ -104,6 +34,8 @@ pub struct VerifiedBundle {
     pub backbone: Option<Vec<u8>>,
     /// The head's ONNX bytes.
     pub head: Vec<u8>,
+    /// Who signed the manifest, as far as the policy looked.
+    pub signed: Signed,
 }
 
 #[derive(Deserialize)]
@@ -258,7 +190,8 @@ impl Manifest {
         Ok(())
     }
 
-    /// The file table: safe names with lower-case sha256 hashes, one for every network file.
+    /// The file table: safe names with lower-case sha256 hashes, one for every network file,
+    /// and sizes for the same files when they are listed.
     fn validate_files(&self) -> Result<(), InvalidValue> {
         for (name, hash) in &self.files {
             check_name(name, &format!("files.\"{name}\""))?;
@@ -272,6 +205,16 @@ impl Manifest {
                     format!("`{hash}` is not a lower-case hex sha256"),
                 ));
             }
+        }
+        if !self.sizes.is_empty() && self.sizes.keys().ne(self.files.keys()) {
+            return Err(InvalidValue::new(
+                "sizes",
+                format!(
+                    "lists {:?} but `files` lists {:?}: every file needs a size",
+                    self.sizes.keys().collect::<Vec<_>>(),
+                    self.files.keys().collect::<Vec<_>>()
+                ),
+            ));
         }
         for spec in self.backbone.iter().chain([&self.head]) {
             if !self.files.contains_key(&spec.file) {
@@ -310,27 +253,56 @@ pub fn parse_manifest(dir: &Path, text: &str) -> Result<Manifest, BundleError> {
     Ok(manifest)
 }
 
-fn read(dir: &Path, file: &str) -> Result<Vec<u8>, BundleError> {
-    std::fs::read(dir.join(file)).map_err(|source| {
-        if source.kind() == std::io::ErrorKind::NotFound {
-            BundleError::MissingFile {
-                bundle: dir.to_path_buf(),
-                file: file.to_string(),
-            }
-        } else {
-            BundleError::Read {
-                bundle: dir.to_path_buf(),
-                file: file.to_string(),
-                source,
-            }
+/// What a bundle must satisfy besides its own manifest: the runtime's limits and the keys it
+/// trusts.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Policy {
+    /// Most bytes of any one network file (the manifest has its own, smaller, limit).
+    pub max_file_bytes: u64,
+    /// Whose signatures are required.
+    pub trust: Trust,
+}
+
+impl Default for Policy {
+    /// The default limit, signatures unchecked: what offline tools use on bundles they made.
+    fn default() -> Self {
+        Self {
+            max_file_bytes: DEFAULT_MAX_FILE_BYTES,
+            trust: Trust::Unchecked,
         }
+    }
+}
+
+/// The signature check of the manifest `text` of bundle `dir` under `trust`.
+fn check_signature(dir: &Path, text: &[u8], trust: &Trust) -> Result<Signed, BundleError> {
+    if *trust == Trust::Unchecked {
+        return Ok(Signed::Unchecked);
+    }
+    let signature = match read_file(dir, SIGNATURE_FILE, MAX_SIGNATURE_BYTES, None) {
+        Ok(bytes) => Some(String::from_utf8_lossy(&bytes).into_owned()),
+        Err(BundleError::MissingFile { .. }) => None,
+        Err(e) => return Err(e),
+    };
+    check(text, signature.as_deref(), trust).map_err(|source| BundleError::Signature {
+        bundle: dir.to_path_buf(),
+        source,
     })
 }
 
-/// Reads the bundle at `dir`, validates its manifest and checks every listed file against
-/// its hash. Networks are not loaded yet (see [`crate::engine::load::load_full`]).
+/// [`verify_with`] under the default [`Policy`].
 pub fn verify(dir: &Path) -> Result<VerifiedBundle, BundleError> {
-    let text = read(dir, MANIFEST_FILE)?;
+    verify_with(dir, &Policy::default())
+}
+
+/// Reads the bundle at `dir`, validates its manifest and checks every listed file against
+/// its size and hash, within `policy`. Networks are not loaded yet (see
+/// [`crate::engine::load::load_full`]).
+pub fn verify_with(dir: &Path, policy: &Policy) -> Result<VerifiedBundle, BundleError> {
+    let text = read_file(dir, MANIFEST_FILE, MAX_MANIFEST_BYTES, None).map_err(|e| match e {
+        BundleError::MissingFile { bundle, .. } => BundleError::NoManifest { bundle },
+        other => other,
+    })?;
+    let signed = check_signature(dir, &text, &policy.trust)?;
     let text = String::from_utf8(text).map_err(|e| BundleError::Manifest {
         bundle: dir.to_path_buf(),
         message: format!("{MANIFEST_FILE} is not UTF-8: {e}"),
@@ -338,7 +310,12 @@ pub fn verify(dir: &Path) -> Result<VerifiedBundle, BundleError> {
     let manifest = parse_manifest(dir, &text)?;
     let mut contents: BTreeMap<&str, Vec<u8>> = BTreeMap::new();
     for (file, expected) in &manifest.files {
-        let bytes = read(dir, file)?;
+        let bytes = read_file(
+            dir,
+            file,
+            policy.max_file_bytes,
+            manifest.sizes.get(file).copied(),
+        )?;
         let actual = sha256_hex(&bytes);
         if &actual != expected {
             return Err(BundleError::HashMismatch {
@@ -371,5 +348,6 @@ pub fn verify(dir: &Path) -> Result<VerifiedBundle, BundleError> {
         manifest,
         backbone,
         head,
+        signed,
     })
 }

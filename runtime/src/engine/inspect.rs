@@ -7,6 +7,7 @@ use std::path::Path;
 use super::load::{OpenError, open_full};
 use crate::bundle::hash::sha256_hex;
 use crate::bundle::manifest::{BundleKind, MANIFEST_FILE, Manifest};
+use crate::bundle::read::{DEFAULT_MAX_FILE_BYTES, MAX_MANIFEST_BYTES, read_file};
 use crate::bundle::verify::{BundleError, parse_manifest};
 
 /// The state of one file the manifest lists.
@@ -59,12 +60,7 @@ impl Inspection {
 
 /// Inspects the bundle at `dir`, loading its networks when everything else is sound.
 pub fn inspect(dir: &Path) -> Inspection {
-    let manifest = std::fs::read(dir.join(MANIFEST_FILE))
-        .map_err(|source| BundleError::Read {
-            bundle: dir.to_path_buf(),
-            file: MANIFEST_FILE.to_string(),
-            source,
-        })
+    let manifest = read_file(dir, MANIFEST_FILE, MAX_MANIFEST_BYTES, None)
         .and_then(|bytes| {
             String::from_utf8(bytes).map_err(|e| BundleError::Manifest {
                 bundle: dir.to_path_buf(),
@@ -80,7 +76,7 @@ pub fn inspect(dir: &Path) -> Inspection {
                 .map(|(name, expected)| FileReport {
                     name: name.clone(),
                     expected: expected.clone(),
-                    status: file_status(&dir.join(name), expected),
+                    status: file_status(dir, name, expected, m.sizes.get(name).copied()),
                 })
                 .collect()
         })
@@ -99,8 +95,10 @@ pub fn inspect(dir: &Path) -> Inspection {
     }
 }
 
-fn file_status(path: &Path, expected: &str) -> FileStatus {
-    match std::fs::read(path) {
+/// The state of `name` in bundle `dir`, read as [`verify`](crate::bundle::verify::verify)
+/// reads it (regular files of bounded size only).
+fn file_status(dir: &Path, name: &str, expected: &str, size: Option<u64>) -> FileStatus {
+    match read_file(dir, name, DEFAULT_MAX_FILE_BYTES, size) {
         Ok(bytes) => {
             let actual = sha256_hex(&bytes);
             if actual == expected {
@@ -109,7 +107,7 @@ fn file_status(path: &Path, expected: &str) -> FileStatus {
                 FileStatus::Mismatch { actual }
             }
         }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => FileStatus::Missing,
+        Err(BundleError::MissingFile { .. }) => FileStatus::Missing,
         Err(e) => FileStatus::Unreadable(e.to_string()),
     }
 }

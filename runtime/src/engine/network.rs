@@ -1,6 +1,7 @@
 //! One ONNX network as a tract plan with a fixed input shape, built once, with the state
 //! that is reused from run to run.
 
+use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -39,6 +40,16 @@ pub enum NetworkError {
         /// The shape tract inferred.
         shape: String,
     },
+    /// tract panicked on the model (a bug of tract's on a malformed file, found by fuzzing:
+    /// e.g. a convolution whose attributes disagree with its input's rank); the model is
+    /// refused instead of taking the process down.
+    #[error("{file}: tract failed on this model: {message}")]
+    Panicked {
+        /// The ONNX file.
+        file: String,
+        /// The panic's message.
+        message: String,
+    },
     /// A run failed.
     #[error("{file}: inference failed: {reason}")]
     Run {
@@ -60,8 +71,29 @@ pub struct Network {
 
 impl Network {
     /// Loads the ONNX model in `bytes` (named `file` in errors) for a fixed `input_shape`,
-    /// optimised, to run on `threads` threads (1 = the calling thread only).
+    /// optimised, to run on `threads` threads (1 = the calling thread only). A panic inside
+    /// tract while it reads or optimises the file is refused as [`NetworkError::Panicked`].
     pub fn from_bytes(
+        file: &str,
+        bytes: &[u8],
+        input_shape: &[usize],
+        threads: usize,
+    ) -> Result<Self, NetworkError> {
+        let load = AssertUnwindSafe(|| Self::build(file, bytes, input_shape, threads));
+        std::panic::catch_unwind(load).unwrap_or_else(|panic| {
+            let message = panic
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or("a panic without a message");
+            Err(NetworkError::Panicked {
+                file: file.to_string(),
+                message: message.to_string(),
+            })
+        })
+    }
+
+    fn build(
         file: &str,
         bytes: &[u8],
         input_shape: &[usize],

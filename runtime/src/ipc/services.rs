@@ -3,12 +3,17 @@
 //! programs (`replay`, the tests, a client in another language) all open them this way.
 
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::Builder;
+use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2::service::static_config::publish_subscribe::StaticConfig as PubSubConfig;
 
 use crate::scan::point::Point;
 
-use super::wire::{ClassesMessage, ControlRequest, ControlResponse, LabelsHeader, ScanHeader};
+use super::wire::{
+    ClassesMessage, ControlRequest, ControlResponse, HealthMessage, LabelsHeader, ScanHeader,
+};
 
 /// The `scans` service.
 pub type ScanService = PortFactory<ipc::Service, [Point], ScanHeader>;
@@ -16,6 +21,8 @@ pub type ScanService = PortFactory<ipc::Service, [Point], ScanHeader>;
 pub type LabelsService = PortFactory<ipc::Service, [u8], LabelsHeader>;
 /// The `classes` service.
 pub type ClassesService = PortFactory<ipc::Service, ClassesMessage, ()>;
+/// The `health` service.
+pub type HealthService = PortFactory<ipc::Service, HealthMessage, ()>;
 /// The `control` service.
 pub type ControlService = iceoryx2::service::port_factory::request_response::PortFactory<
     ipc::Service,
@@ -26,6 +33,8 @@ pub type ControlService = iceoryx2::service::port_factory::request_response::Por
 >;
 /// An event service (`scans/event`, `labels/event`, `control/event`).
 pub type EventService = EventFactory<ipc::Service>;
+/// A publish-subscribe service builder.
+type PubSubBuilder<P, H> = Builder<P, H, ipc::Service>;
 
 /// Why a node, service or port could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -56,6 +65,21 @@ pub enum IpcError {
         port: &'static str,
         /// iceoryx2's reason.
         reason: String,
+    },
+    /// A service exists with other settings than the ones every side opens it with, e.g. a
+    /// `scans` that another program created for more than one publisher.
+    #[error(
+        "service `{service}` exists with {setting} = {found}, but lidarseg opens it with {expected}; stop the program that created it"
+    )]
+    Settings {
+        /// The service name.
+        service: String,
+        /// The setting that differs.
+        setting: &'static str,
+        /// The value lidarseg uses (1 = on for flags).
+        expected: usize,
+        /// The value the service has.
+        found: usize,
     },
     /// Another runtime already publishes labels under this prefix.
     #[error(
@@ -97,6 +121,8 @@ pub struct ServiceNames {
     pub control: String,
     /// `prefix/control/event`.
     pub control_event: String,
+    /// `prefix/health`.
+    pub health: String,
 }
 
 impl ServiceNames {
@@ -111,6 +137,7 @@ impl ServiceNames {
             classes: format!("{prefix}/classes"),
             control: format!("{prefix}/control"),
             control_event: format!("{prefix}/control/event"),
+            health: format!("{prefix}/health"),
         }
     }
 }
@@ -142,32 +169,130 @@ fn service_error(name: &str) -> impl FnOnce(String) -> IpcError + '_ {
     }
 }
 
-/// `scans`: one publisher (the vehicle), newest sample only, overwritten when not taken.
-pub fn scans(node: &Node<ipc::Service>, names: &ServiceNames) -> Result<ScanService, IpcError> {
-    node.service_builder(&service_name(&names.scans)?)
-        .publish_subscribe::<[Point]>()
-        .user_header::<ScanHeader>()
-        .max_publishers(1)
-        .max_subscribers(4)
-        .subscriber_max_buffer_size(1)
-        .history_size(0)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| service_error(&names.scans)(format!("{e:?}")))
+/// The settings of one publish-subscribe service that every side must open it with. A
+/// service another program created with other values is refused with the setting named
+/// (iceoryx2 itself accepts an existing service whose limits are only larger).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct PubSubSettings {
+    max_publishers: usize,
+    max_subscribers: usize,
+    subscriber_max_buffer_size: usize,
+    history_size: usize,
 }
 
-/// `labels`: one publisher (the runtime), newest sample only for each subscriber.
-pub fn labels(node: &Node<ipc::Service>, names: &ServiceNames) -> Result<LabelsService, IpcError> {
-    node.service_builder(&service_name(&names.labels)?)
-        .publish_subscribe::<[u8]>()
-        .user_header::<LabelsHeader>()
-        .max_publishers(1)
-        .max_subscribers(8)
-        .subscriber_max_buffer_size(2)
-        .history_size(0)
-        .enable_safe_overflow(true)
+/// `scans`: one publisher (the vehicle), newest sample only, overwritten when not taken.
+const SCANS: PubSubSettings = PubSubSettings {
+    max_publishers: 1,
+    max_subscribers: 4,
+    subscriber_max_buffer_size: 1,
+    history_size: 0,
+};
+
+/// `labels`: one publisher (the runtime), newest samples only for each subscriber.
+const LABELS: PubSubSettings = PubSubSettings {
+    max_publishers: 1,
+    max_subscribers: 8,
+    subscriber_max_buffer_size: 2,
+    history_size: 0,
+};
+
+/// `classes`: the served class table, kept (history 1) for late joiners.
+const CLASSES: PubSubSettings = PubSubSettings {
+    max_publishers: 1,
+    max_subscribers: 8,
+    subscriber_max_buffer_size: 1,
+    history_size: 1,
+};
+
+/// `health`: the last assessment (history 1) for late joiners.
+const HEALTH: PubSubSettings = PubSubSettings {
+    max_publishers: 1,
+    max_subscribers: 8,
+    subscriber_max_buffer_size: 1,
+    history_size: 1,
+};
+
+impl PubSubSettings {
+    /// Whether `found` (the opened service's settings) are these, with safe overflow on;
+    /// the first that differs is named.
+    fn check(&self, service: &str, found: &PubSubConfig) -> Result<(), IpcError> {
+        let settings = [
+            (
+                "max_publishers",
+                self.max_publishers,
+                found.max_publishers(),
+            ),
+            (
+                "max_subscribers",
+                self.max_subscribers,
+                found.max_subscribers(),
+            ),
+            (
+                "subscriber_max_buffer_size",
+                self.subscriber_max_buffer_size,
+                found.subscriber_max_buffer_size(),
+            ),
+            ("history_size", self.history_size, found.history_size()),
+            (
+                "enable_safe_overflow",
+                1,
+                usize::from(found.has_safe_overflow()),
+            ),
+        ];
+        match settings.into_iter().find(|(_, want, got)| want != got) {
+            None => Ok(()),
+            Some((setting, expected, found)) => Err(IpcError::Settings {
+                service: service.to_string(),
+                setting,
+                expected,
+                found,
+            }),
+        }
+    }
+
+    /// `builder` with these settings and safe overflow.
+    fn apply<P, H>(&self, builder: PubSubBuilder<P, H>) -> PubSubBuilder<P, H>
+    where
+        P: std::fmt::Debug + IceoryxSend + ?Sized,
+        H: std::fmt::Debug + ZeroCopySend,
+    {
+        builder
+            .max_publishers(self.max_publishers)
+            .max_subscribers(self.max_subscribers)
+            .subscriber_max_buffer_size(self.subscriber_max_buffer_size)
+            .history_size(self.history_size)
+            .enable_safe_overflow(true)
+    }
+}
+
+/// `scans`: one publisher (the vehicle), newest sample only, overwritten when not taken.
+pub fn scans(node: &Node<ipc::Service>, names: &ServiceNames) -> Result<ScanService, IpcError> {
+    let name = &names.scans;
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<[Point]>()
+        .user_header::<ScanHeader>();
+    let service = SCANS
+        .apply(builder)
         .open_or_create()
-        .map_err(|e| service_error(&names.labels)(format!("{e:?}")))
+        .map_err(|e| service_error(name)(format!("{e:?}")))?;
+    SCANS.check(name, service.static_config())?;
+    Ok(service)
+}
+
+/// `labels`: one publisher (the runtime), newest samples only for each subscriber.
+pub fn labels(node: &Node<ipc::Service>, names: &ServiceNames) -> Result<LabelsService, IpcError> {
+    let name = &names.labels;
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<LabelsHeader>();
+    let service = LABELS
+        .apply(builder)
+        .open_or_create()
+        .map_err(|e| service_error(name)(format!("{e:?}")))?;
+    LABELS.check(name, service.static_config())?;
+    Ok(service)
 }
 
 /// `classes`: the served class table, kept (history 1) for late joiners.
@@ -175,15 +300,30 @@ pub fn classes(
     node: &Node<ipc::Service>,
     names: &ServiceNames,
 ) -> Result<ClassesService, IpcError> {
-    node.service_builder(&service_name(&names.classes)?)
-        .publish_subscribe::<ClassesMessage>()
-        .max_publishers(1)
-        .max_subscribers(8)
-        .subscriber_max_buffer_size(1)
-        .history_size(1)
-        .enable_safe_overflow(true)
+    let name = &names.classes;
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<ClassesMessage>();
+    let service = CLASSES
+        .apply(builder)
         .open_or_create()
-        .map_err(|e| service_error(&names.classes)(format!("{e:?}")))
+        .map_err(|e| service_error(name)(format!("{e:?}")))?;
+    CLASSES.check(name, service.static_config())?;
+    Ok(service)
+}
+
+/// `health`: the runtime's last health assessment, kept (history 1) for late joiners.
+pub fn health(node: &Node<ipc::Service>, names: &ServiceNames) -> Result<HealthService, IpcError> {
+    let name = &names.health;
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<HealthMessage>();
+    let service = HEALTH
+        .apply(builder)
+        .open_or_create()
+        .map_err(|e| service_error(name)(format!("{e:?}")))?;
+    HEALTH.check(name, service.static_config())?;
+    Ok(service)
 }
 
 /// `control`: one server (the runtime), a few clients, each with one request in flight.

@@ -116,7 +116,7 @@ impl ScanSender {
         sample
             .send()
             .map_err(|e| transfer("sending a scan")(format!("{e:?}")))?;
-        self.sequence = header.sequence + 1;
+        self.sequence = header.sequence.saturating_add(1);
         self.notifier
             .notify()
             .map_err(|e| transfer("notifying the runtime")(format!("{e:?}")))?;

@@ -15,17 +15,37 @@
 //! | `P/classes`        | publish-subscribe| [`ClassesMessage`] | none           | `lidarseg::ClassesMessage` |
 //! | `P/control`        | request-response | [`ControlRequest`] | [`ControlResponse`] | `lidarseg::ControlRequest`, `lidarseg::ControlResponse` |
 //! | `P/control/event`  | event            | —                | —                | — |
+//! | `P/health`         | publish-subscribe| [`HealthMessage`] | none            | `lidarseg::HealthMessage` |
 //!
 //! A client that sends scans: open `P/scans` with `subscriber_max_buffer_size(1)`,
 //! `enable_safe_overflow(true)` and `max_publishers(1)`, loan a slice of `point_count`
 //! points, write them in place, fill the header, send, then `notify()` on `P/scans/event`.
 //! A client that reads labels: subscribe to `P/labels` and wait on `P/labels/event`; each
 //! labels message has exactly `point_count` labels, one train id per point of the scan with
-//! the same `sequence`, in the scan's point order. `P/classes` keeps the last class table
-//! (history 1) so a late joiner can name the train ids. On `P/control` a client sends one
-//! [`ControlRequest`] and `notify()`s `P/control/event`; the runtime answers each request
-//! exactly once with a [`ControlResponse`] (`load` and `rollback` when the new model serves or
-//! with the reason it does not, `status` at once).
+//! the same `sequence`, in the scan's point order.
+//!
+//! Every scan the runtime takes ends as exactly one labels message or as a counted drop:
+//! - a good scan: one label per point;
+//! - `point_count` disagreeing with the payload's length: [`errors::COUNT_MISMATCH`], one
+//!   ignore label per payload point;
+//! - a payload over the sensor's `max_points` (whatever its header says):
+//!   [`errors::TOO_MANY_POINTS`] and no labels (`point_count` 0);
+//! - no valid point, or a failed inference: the error, one ignore label per point;
+//! - a scan overwritten before it was taken: counted in the next message's `dropped_before`;
+//! - a `sequence` not above the previous one of the same publisher: labelled as usual and
+//!   flagged [`flags::OUT_OF_ORDER`], with no drops counted; a new publisher (e.g. a
+//!   restarted sender) starts the accounting again.
+//!
+//! `P/classes` keeps the last class table (history 1) so a late joiner can name the train
+//! ids, and `P/health` the last health assessment (ok / warn / error, every 500 ms). On
+//! `P/control` a client sends one [`ControlRequest`] and `notify()`s `P/control/event`; the
+//! runtime answers each request exactly once with a [`ControlResponse`] (`load` and
+//! `rollback` when the new model serves or with the reason it does not, `status` at once),
+//! within one scan's processing plus the request's own work however many scans wait.
+//!
+//! The runtime refuses to serve on a `P/scans` (or `P/labels`, `P/classes`, `P/health`) that
+//! another program created with other settings (more publishers, a larger buffer, no safe
+//! overflow), naming the setting.
 //!
 //! C layout of the headers (sizes are checked by the tests below):
 //! ```c
@@ -50,9 +70,11 @@ use crate::stats::Histogram;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[type_name("lidarseg::ScanHeader")]
 pub struct ScanHeader {
-    /// The sender's scan counter, increasing by one per scan; gaps are counted as drops.
+    /// The sender's scan counter, increasing by one per scan; gaps are counted as drops, a
+    /// repeated or backwards value is flagged [`flags::OUT_OF_ORDER`].
     pub sequence: u64,
-    /// Acquisition time, nanoseconds since the Unix epoch (the sender's clock).
+    /// Acquisition time, nanoseconds since the Unix epoch (the sender's clock); 0 for a scan
+    /// without a time, which is then never late and left out of the latency statistics.
     pub timestamp_ns: u64,
     /// Points in the payload; must equal the payload's length.
     pub point_count: u32,
@@ -69,15 +91,19 @@ pub mod flags {
     pub const DROPPED_BEFORE: u32 = 2;
     /// The scan was refused; `error` says why and the payload holds only ignore labels.
     pub const ERROR: u32 = 4;
+    /// The scan's `sequence` was not above the previous one of the same publisher (repeated
+    /// or backwards); its labels are valid and no drop was counted for it.
+    pub const OUT_OF_ORDER: u32 = 8;
 }
 
 /// Codes of [`LabelsHeader::error`] when [`flags::ERROR`] is set.
 pub mod errors {
     /// No error.
     pub const NONE: u32 = 0;
-    /// The header's `point_count` differs from the payload's length.
+    /// The header's `point_count` differs from the payload's length; one ignore label per
+    /// payload point.
     pub const COUNT_MISMATCH: u32 = 1;
-    /// More points than the sensor's maximum.
+    /// The payload has more points than the sensor's maximum; no labels.
     pub const TOO_MANY_POINTS: u32 = 2;
     /// No point of the scan is valid (all non-finite, zero range or outside the field of view).
     pub const NO_VALID_POINTS: u32 = 3;
@@ -132,11 +158,12 @@ pub struct LabelsHeader {
     pub age_ns: u64,
     /// Version of the bundle that computed the labels.
     pub bundle_version: u32,
-    /// Labels in the payload (= the scan's point count, 0 for a count-mismatch error).
+    /// Labels in the payload: the scan payload's length, or 0 for a payload over the sensor's
+    /// maximum ([`errors::TOO_MANY_POINTS`]).
     pub point_count: u32,
     /// [`flags`] bits.
     pub flags: u32,
-    /// Scans dropped since the previous labels message.
+    /// Scans dropped since the previous labels message (saturating at `u32::MAX`).
     pub dropped_before: u32,
     /// Per-stage times in nanoseconds, indexed by [`stage`].
     pub stage_ns: [u32; stage::COUNT],
@@ -244,6 +271,94 @@ impl ClassesMessage {
     }
 }
 
+/// Capacity of [`HealthMessage::reason`].
+pub const REASON_BYTES: usize = 96;
+
+/// Codes of [`HealthMessage::level`].
+pub mod health {
+    /// Scans are labelled within the budget.
+    pub const OK: u32 = 0;
+    /// More than the config's `health.warn_ratio` of the window's scans were late, dropped
+    /// or refused.
+    pub const WARN: u32 = 1;
+    /// More than `health.error_ratio` were, or no scan came for the silence period.
+    pub const ERROR: u32 = 2;
+}
+
+/// The runtime's health on `P/health` (history 1, published every 500 ms) and in every
+/// [`ControlResponse`]: the level over a sliding window, its figures, and what serves since
+/// when.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("lidarseg::HealthMessage")]
+pub struct HealthMessage {
+    /// A [`health`] code.
+    pub level: u32,
+    /// Version of the served bundle.
+    pub bundle_version: u32,
+    /// When this assessment was made, nanoseconds since the Unix epoch.
+    pub timestamp_ns: u64,
+    /// Since when the level is what it is, same clock.
+    pub level_since_ns: u64,
+    /// Since when the served bundle serves, same clock.
+    pub serving_since_ns: u64,
+    /// Milliseconds since the last scan arrived.
+    pub silent_ms: u64,
+    /// The window the figures below cover, milliseconds.
+    pub window_ms: u32,
+    /// Scans received in the window.
+    pub scans: u32,
+    /// Of them labelled late.
+    pub late: u32,
+    /// Scans dropped in the window.
+    pub dropped: u32,
+    /// Scans answered with an error in the window.
+    pub errors: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// The served bundle's id, UTF-8, NUL-padded.
+    pub bundle_id: [u8; BUNDLE_ID_BYTES],
+    /// Why the level is what it is, UTF-8, NUL-padded.
+    pub reason: [u8; REASON_BYTES],
+}
+
+impl Default for HealthMessage {
+    fn default() -> Self {
+        Self {
+            level: health::OK,
+            bundle_version: 0,
+            timestamp_ns: 0,
+            level_since_ns: 0,
+            serving_since_ns: 0,
+            silent_ms: 0,
+            window_ms: 0,
+            scans: 0,
+            late: 0,
+            dropped: 0,
+            errors: 0,
+            reserved: 0,
+            bundle_id: [0; BUNDLE_ID_BYTES],
+            reason: [0; REASON_BYTES],
+        }
+    }
+}
+
+impl HealthMessage {
+    /// The level's name: `ok`, `warn` or `error`.
+    pub fn level_name(&self) -> &'static str {
+        match self.level {
+            health::OK => "ok",
+            health::WARN => "warn",
+            _ => "error",
+        }
+    }
+
+    /// The reason text.
+    pub fn reason(&self) -> String {
+        read_fixed_str(&self.reason)
+    }
+}
+
 /// Codes of [`ControlRequest::command`].
 pub mod command {
     /// Report the served bundle, class table, counters and latency.
@@ -263,7 +378,7 @@ pub mod answer {
     pub const REFUSED: u32 = 1;
     /// Another load or rollback is in progress; ask again when it is answered.
     pub const BUSY: u32 = 2;
-    /// Not a known command, or a path that is not UTF-8.
+    /// Not a known command, or a `load` path that is not UTF-8.
     pub const BAD_REQUEST: u32 = 3;
 }
 
@@ -302,6 +417,16 @@ impl ControlRequest {
     /// A `rollback` request.
     pub fn rollback() -> Self {
         Self::with(command::ROLLBACK, "")
+    }
+
+    /// The `path` up to its first NUL, or the error when those bytes are not UTF-8.
+    pub fn path(&self) -> Result<&str, std::str::Utf8Error> {
+        let end = self
+            .path
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(self.path.len());
+        std::str::from_utf8(&self.path[..end])
     }
 
     fn with(command: u32, path: &str) -> Self {
@@ -369,6 +494,12 @@ pub struct ControlResponse {
     pub errors: u64,
     /// Labels published after the budget.
     pub late: u64,
+    /// Scans whose labels could not be loaned or sent (shared memory exhausted).
+    pub send_failures: u64,
+    /// Scans flagged [`flags::OUT_OF_ORDER`].
+    pub out_of_order: u64,
+    /// Times scans came from a new publisher (a restarted sender).
+    pub publisher_changes: u64,
     /// Processing time per scan (receive to publish).
     pub total: LatencySummary,
     /// Scan age at publication (labels handed over minus the scan's timestamp).
@@ -377,6 +508,8 @@ pub struct ControlResponse {
     pub last_load_ns: u64,
     /// The class table served now, with the bundle id and version.
     pub classes: ClassesMessage,
+    /// The last health assessment.
+    pub health: HealthMessage,
 }
 
 impl Default for ControlResponse {
@@ -392,10 +525,14 @@ impl Default for ControlResponse {
             dropped: 0,
             errors: 0,
             late: 0,
+            send_failures: 0,
+            out_of_order: 0,
+            publisher_changes: 0,
             total: LatencySummary::default(),
             end_to_end: LatencySummary::default(),
             last_load_ns: 0,
             classes: ClassesMessage::default(),
+            health: HealthMessage::default(),
         }
     }
 }
@@ -485,11 +622,17 @@ mod tests {
             8 + MESSAGE_BYTES
                 + PATH_BYTES
                 + BACKBONE_ID_BYTES
-                + 5 * 8
+                + 8 * 8
                 + 2 * 40
                 + 8
                 + size_of::<ClassesMessage>()
+                + size_of::<HealthMessage>()
         );
+        assert_eq!(
+            size_of::<HealthMessage>(),
+            8 + 4 * 8 + 6 * 4 + BUNDLE_ID_BYTES + REASON_BYTES
+        );
+        assert_eq!(align_of::<HealthMessage>(), 8);
     }
 
     #[test]
@@ -497,7 +640,11 @@ mod tests {
         let r = ControlRequest::load("tuned-v2").unwrap();
         assert_eq!(r.command, command::LOAD);
         assert_eq!(read_fixed_str(&r.path), "tuned-v2");
+        assert_eq!(r.path(), Ok("tuned-v2"));
         assert!(ControlRequest::load(&"x".repeat(PATH_BYTES + 1)).is_none());
+        let mut bad = r;
+        bad.path[0] = 0xff;
+        assert!(bad.path().is_err());
         assert_eq!(ControlRequest::rollback().command, command::ROLLBACK);
     }
 }

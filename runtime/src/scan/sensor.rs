@@ -50,6 +50,47 @@ impl ImageSize {
     }
 }
 
+/// One setting in which two sensor descriptions differ.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SensorDifference {
+    /// The key, e.g. `max_points` or `image.width`.
+    pub key: String,
+    /// Its value in the first sensor.
+    pub this: String,
+    /// Its value in the second.
+    pub other: String,
+}
+
+/// The first key under `prefix` whose value differs between two TOML values.
+fn first_difference(prefix: &str, a: &toml::Value, b: &toml::Value) -> Option<SensorDifference> {
+    match (a, b) {
+        (toml::Value::Table(ta), toml::Value::Table(tb)) => {
+            let keys = ta.keys().chain(tb.keys().filter(|k| !ta.contains_key(*k)));
+            keys.into_iter().find_map(|key| {
+                let path = if prefix.is_empty() {
+                    key.clone()
+                } else {
+                    format!("{prefix}.{key}")
+                };
+                match (ta.get(key), tb.get(key)) {
+                    (Some(va), Some(vb)) => first_difference(&path, va, vb),
+                    (va, vb) => Some(SensorDifference {
+                        key: path,
+                        this: va.map_or("absent".to_string(), ToString::to_string),
+                        other: vb.map_or("absent".to_string(), ToString::to_string),
+                    }),
+                }
+            })
+        }
+        _ if a == b => None,
+        _ => Some(SensorDifference {
+            key: prefix.to_string(),
+            this: a.to_string(),
+            other: b.to_string(),
+        }),
+    }
+}
+
 /// How the sensor samples the world; only the simulator reads these.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -137,6 +178,20 @@ impl SensorConfig {
             ));
         }
         self.physics.validate(self)
+    }
+
+    /// The first setting in which `other` differs from this sensor, as its key with this
+    /// sensor's value and `other`'s (`physics.` keys included); `None` when they are equal.
+    pub fn difference(&self, other: &Self) -> Option<SensorDifference> {
+        let (Ok(mine), Ok(theirs)) = (toml::Value::try_from(self), toml::Value::try_from(other))
+        else {
+            return (self != other).then(|| SensorDifference {
+                key: "sensor".to_string(),
+                this: format!("{self:?}"),
+                other: format!("{other:?}"),
+            });
+        };
+        first_difference("", &mine, &theirs)
     }
 
     /// Checks that the range image can pass through a network that downsamples rows by
@@ -258,6 +313,24 @@ mod tests {
             assert_eq!(s.name, name);
             s.check_downsampling([16, 16]).unwrap();
         }
+    }
+
+    #[test]
+    fn the_first_differing_setting_is_named_with_both_values() {
+        let a = SensorConfig::load(&configs().join("hdl64.toml")).unwrap();
+        assert_eq!(a.difference(&a), None);
+        let mut b = a.clone();
+        b.max_points += 1;
+        let d = a.difference(&b).unwrap();
+        assert_eq!(d.key, "max_points");
+        assert_eq!(d.this, a.max_points.to_string());
+        assert_eq!(d.other, b.max_points.to_string());
+        let mut c = a.clone();
+        c.image.width /= 2;
+        assert_eq!(a.difference(&c).unwrap().key, "image.width");
+        let mut p = a.clone();
+        p.physics.mount_height_m += 0.5;
+        assert_eq!(a.difference(&p).unwrap().key, "physics.mount_height_m");
     }
 
     #[test]

@@ -5,6 +5,10 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use super::health::HealthConfig;
+use crate::bundle::read::DEFAULT_MAX_FILE_BYTES;
+use crate::bundle::signature::{PublicKey, Trust};
+use crate::bundle::verify::Policy;
 use crate::config::{ConfigError, InvalidValue, read_toml};
 use crate::projection::knn::{KnnConfig, KnnScope};
 use crate::threads::realtime::RealtimeConfig;
@@ -58,11 +62,30 @@ pub struct RuntimeConfig {
     /// The only directory `load` requests may take bundles from (created at start when
     /// missing); `lidarseg-export deploy` copies bundles into it.
     pub bundle_root: PathBuf,
+    /// Most bytes of any one bundle file (a network); a larger file is refused before it is
+    /// read, as is one of another size than its manifest lists.
+    #[serde(default = "default_max_bundle_file_bytes")]
+    pub max_bundle_file_bytes: u64,
+    /// The Ed25519 public keys (64 hex digits each, from `lidarseg-export keygen`) whose
+    /// signature a bundle must carry to be served.
+    #[serde(default)]
+    pub trusted_keys: Vec<String>,
+    /// Whether a bundle without a signature is served (development); a signature that is
+    /// present is checked either way.
+    #[serde(default)]
+    pub allow_unsigned: bool,
     /// kNN refinement.
     pub knn: KnnSettings,
+    /// How health (`status`, `P/health`) is judged.
+    #[serde(default)]
+    pub health: HealthConfig,
     /// Real-time placement of the serving thread (all keys optional; absent = off).
     #[serde(default)]
     pub realtime: RealtimeConfig,
+}
+
+fn default_max_bundle_file_bytes() -> u64 {
+    DEFAULT_MAX_FILE_BYTES
 }
 
 impl RuntimeConfig {
@@ -90,14 +113,51 @@ impl RuntimeConfig {
         if self.bundle_root.as_os_str().is_empty() {
             return Err(InvalidValue::new("bundle_root", "must name a directory"));
         }
+        if self.max_bundle_file_bytes == 0 {
+            return Err(InvalidValue::new(
+                "max_bundle_file_bytes",
+                "must be positive",
+            ));
+        }
+        self.keys()?;
+        if self.trusted_keys.is_empty() && !self.allow_unsigned {
+            return Err(InvalidValue::new(
+                "trusted_keys",
+                "is empty and allow_unsigned is false: no bundle could be served",
+            ));
+        }
         if self.silence_ms == 0 {
             return Err(InvalidValue::new("silence_ms", "must be positive"));
         }
         if let Some(knn) = self.knn.config() {
             knn.validate()?;
         }
+        self.health.validate()?;
         self.realtime.validate()?;
         Ok(())
+    }
+
+    /// The trusted keys, parsed.
+    fn keys(&self) -> Result<Vec<PublicKey>, InvalidValue> {
+        self.trusted_keys
+            .iter()
+            .enumerate()
+            .map(|(i, text)| {
+                PublicKey::parse(text)
+                    .map_err(|e| InvalidValue::new(format!("trusted_keys[{i}]"), e.to_string()))
+            })
+            .collect()
+    }
+
+    /// What bundles must satisfy to be served (the config was validated: keys parse).
+    pub fn policy(&self) -> Policy {
+        Policy {
+            max_file_bytes: self.max_bundle_file_bytes,
+            trust: Trust::Keys {
+                keys: self.keys().unwrap_or_default(),
+                allow_unsigned: self.allow_unsigned,
+            },
+        }
     }
 
     /// The silence period.

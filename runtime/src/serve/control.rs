@@ -1,7 +1,7 @@
 //! Control between two scans: `status`, `load` and `rollback` requests on `P/control`, and
 //! the model the [loader](crate::swap::loader) made ready, applied and announced on
-//! `P/classes`. Nothing here runs inside the hot path; it runs when the serving loop is woken
-//! by a control request or its interval tick.
+//! `P/classes`. Nothing here runs inside the hot path; it runs between every two scans, and
+//! when the serving loop is woken by a control request or its interval tick.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -12,9 +12,10 @@ use iceoryx2::port::server::Server as ControlServer;
 use iceoryx2::prelude::*;
 
 use super::hot_path::Core;
+use crate::ipc::services::now_ns;
 use crate::ipc::wire::{
-    ClassesMessage, ControlRequest, ControlResponse, LatencySummary, answer, command, fixed_str,
-    read_fixed_str, stage,
+    ClassesMessage, ControlRequest, ControlResponse, HealthMessage, LatencySummary, answer,
+    command, fixed_str, stage,
 };
 use crate::swap::Model;
 use crate::swap::loader::{Loader, Outcome};
@@ -32,6 +33,10 @@ pub(super) struct Control {
     pub(super) dir: PathBuf,
     /// Verifying, building and warming the model of the last swap.
     pub(super) last_load: Duration,
+    /// When the served bundle was put in place, nanoseconds since the Unix epoch.
+    pub(super) serving_since_ns: u64,
+    /// The last health assessment.
+    pub(super) health: HealthMessage,
 }
 
 impl Control {
@@ -55,9 +60,17 @@ impl Control {
     /// Answers or starts one request.
     fn handle(&mut self, request: ControlRequestIn, core: &Core) {
         let payload = *request.payload();
-        let start = |loader: &Loader| match payload.command {
-            command::LOAD => loader.load(std::path::Path::new(&read_fixed_str(&payload.path))),
+        let start = |loader: &Loader, path: &str| match payload.command {
+            command::LOAD => loader.load(std::path::Path::new(path)),
             _ => loader.rollback(),
+        };
+        let path = match (payload.command, payload.path()) {
+            (command::LOAD, Err(e)) => {
+                let message = format!("the load path is not UTF-8: {e}");
+                let _ = request.send_copy(self.response(core, answer::BAD_REQUEST, &message));
+                return;
+            }
+            (_, path) => path.unwrap_or_default(),
         };
         let (code, message) = match payload.command {
             command::STATUS => (answer::OK, String::new()),
@@ -70,7 +83,7 @@ impl Control {
                     answer::BUSY,
                     "another load or rollback is in progress".to_string(),
                 ),
-                (Some(loader), None) => match start(loader) {
+                (Some(loader), None) => match start(loader, path) {
                     Ok(()) => {
                         self.pending = Some(request);
                         return;
@@ -103,7 +116,7 @@ impl Control {
         let manifest = core.segmenter.manifest();
         core.bundle_id = fixed_str(&manifest.bundle.id);
         core.bundle_version = manifest.bundle.version;
-        core.stats.swaps += 1;
+        core.stats.swaps = core.stats.swaps.saturating_add(1);
         if let Some(table) = ClassesMessage::of(
             &manifest.classes,
             &manifest.bundle.id,
@@ -122,6 +135,7 @@ impl Control {
         log::info!("{message}");
         let old_dir = std::mem::replace(&mut self.dir, ready.dir);
         self.last_load = ready.took;
+        self.serving_since_ns = now_ns();
         if let Some(loader) = &self.loader {
             let _ = loader.retire(replaced, old_dir);
         }
@@ -143,6 +157,9 @@ impl Control {
             dropped: s.dropped,
             errors: s.errors,
             late: s.late,
+            send_failures: s.send_failures,
+            out_of_order: s.out_of_order,
+            publisher_changes: s.publisher_changes,
             total: LatencySummary::of(&s.stages[stage::TOTAL]),
             end_to_end: LatencySummary::of(&s.end_to_end),
             last_load_ns: u64::try_from(self.last_load.as_nanos()).unwrap_or(u64::MAX),
@@ -152,6 +169,7 @@ impl Control {
                 manifest.bundle.version,
             )
             .unwrap_or_default(),
+            health: self.health,
         }
     }
 }

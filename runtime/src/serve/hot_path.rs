@@ -3,15 +3,19 @@
 //! Contract: only [`Core::handle`] is time-critical. It allocates nothing in our code, takes
 //! no lock, does no blocking I/O and logs nothing; it updates counters and histograms that
 //! were sized when the server was built. Every scan it receives ends as a labels message
-//! (possibly flagged late or error) or as a drop counted from the gaps in `sequence`.
+//! (possibly flagged late, out of order or error) or as a drop counted from the gaps in
+//! `sequence`; a scan whose labels cannot be sent is counted in `send_failures`. Counters
+//! saturate instead of wrapping.
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
+use super::sequence::{Order, Sequences};
 use crate::engine::segmenter::{Segmenter, StageTimes};
 use crate::ipc::services::now_ns;
 use crate::ipc::wire::{LabelsHeader, ScanHeader, errors, flags, stage};
@@ -33,6 +37,12 @@ pub struct ServeStats {
     pub late: u64,
     /// Labels that could not be loaned or sent.
     pub send_failures: u64,
+    /// Scans whose sequence was not above the previous one of the same publisher (repeated
+    /// or backwards), flagged [`flags::OUT_OF_ORDER`]; no drop is counted for them.
+    pub out_of_order: u64,
+    /// Times a scan came from another publisher than the one before (a restarted sender):
+    /// the sequence accounting starts again, with no drops counted across the change.
+    pub publisher_changes: u64,
     /// Times the publisher fell silent for the configured silence period.
     pub silences: u64,
     /// Per-stage times, indexed by [`stage`].
@@ -53,7 +63,8 @@ pub(super) struct Core {
     pub(super) labels: Publisher<ipc::Service, [u8], LabelsHeader>,
     pub(super) labels_event: Notifier<ipc::Service>,
     pub(super) stats: ServeStats,
-    pub(super) last_sequence: Option<u64>,
+    /// The publisher and sequence of the last scan received.
+    pub(super) sequences: Sequences<UniquePublisherId>,
     pub(super) budget_ns: u64,
     pub(super) bundle_id: [u8; 32],
     pub(super) bundle_version: u32,
@@ -70,12 +81,12 @@ impl Core {
         let receive = start - woke;
         let header = *sample.user_header();
         let points = sample.payload();
-        self.stats.received += 1;
-        let dropped = self.account_sequence(header.sequence);
-        let age_ns = now_ns().saturating_sub(header.timestamp_ns);
+        add(&mut self.stats.received, 1);
+        let order = self.account_sequence(sample.header().publisher_id(), header.sequence);
+        let age_ns = age(header.timestamp_ns);
         let (error, count) = self.admit(&header, points.len());
         let Ok(mut out) = self.labels.loan_slice(count) else {
-            self.stats.send_failures += 1;
+            add(&mut self.stats.send_failures, 1);
             return;
         };
         let (error, times) = self.label(points, error, out.payload_mut());
@@ -83,13 +94,21 @@ impl Core {
         if error != errors::NONE {
             bits |= flags::ERROR;
         }
+        let dropped = match order {
+            Order::Next { dropped } => dropped,
+            Order::Backwards => {
+                bits |= flags::OUT_OF_ORDER;
+                0
+            }
+            Order::NewPublisher => 0,
+        };
         if dropped > 0 {
             bits |= flags::DROPPED_BEFORE;
         }
         let total = start.elapsed();
-        if now_ns().saturating_sub(header.timestamp_ns) > self.budget_ns {
+        if age(header.timestamp_ns) > self.budget_ns {
             bits |= flags::LATE;
-            self.stats.late += 1;
+            add(&mut self.stats.late, 1);
         }
         let stage_ns = stage_times(receive, &times, total);
         *out.user_header_mut() = LabelsHeader {
@@ -105,7 +124,7 @@ impl Core {
             bundle_id: self.bundle_id,
         };
         if out.send().is_err() {
-            self.stats.send_failures += 1;
+            add(&mut self.stats.send_failures, 1);
             return;
         }
         let _ = self.labels_event.notify();
@@ -113,25 +132,29 @@ impl Core {
         self.record(header.timestamp_ns, age_ns, publish, &stage_ns);
     }
 
-    /// Counts the scans the sender published since the last one received (overwritten
-    /// unprocessed in the one-sample buffer) and remembers `sequence`.
-    fn account_sequence(&mut self, sequence: u64) -> u64 {
-        let dropped = match self.last_sequence {
-            Some(last) if sequence > last => sequence - last - 1,
-            _ => 0,
-        };
-        self.last_sequence = Some(sequence);
-        self.stats.dropped += dropped;
-        dropped
+    /// Places `sequence` of `publisher` after the last scan received and counts what that
+    /// says: the scans dropped in between, a repeated or backwards sequence, a new publisher.
+    fn account_sequence(&mut self, publisher: UniquePublisherId, sequence: u64) -> Order {
+        let order = self.sequences.place(publisher, sequence);
+        match order {
+            Order::Next { dropped } => add(&mut self.stats.dropped, dropped),
+            Order::Backwards => add(&mut self.stats.out_of_order, 1),
+            Order::NewPublisher if self.stats.received > 1 => {
+                add(&mut self.stats.publisher_changes, 1);
+            }
+            Order::NewPublisher => {}
+        }
+        order
     }
 
     /// Whether a scan of `n` points with `header` can be labelled: the error code, and how
-    /// many labels its message carries.
+    /// many labels its message carries — one per point of the payload, or none when the
+    /// payload is over the sensor's maximum (whatever its header says).
     fn admit(&self, header: &ScanHeader, n: usize) -> (u32, usize) {
-        if header.point_count as usize != n {
-            (errors::COUNT_MISMATCH, n)
-        } else if n > self.segmenter.max_points() {
+        if n > self.segmenter.max_points() {
             (errors::TOO_MANY_POINTS, 0)
+        } else if header.point_count as usize != n {
+            (errors::COUNT_MISMATCH, n)
         } else {
             (errors::NONE, n)
         }
@@ -154,23 +177,44 @@ impl Core {
         }
         if error != errors::NONE {
             out.fill(self.segmenter.ignore());
-            self.stats.errors += 1;
+            add(&mut self.stats.errors, 1);
         }
         (error, times)
     }
 
-    /// Records a published scan in the counters and histograms.
+    /// Records a published scan in the counters and histograms; the scan's age and end-to-end
+    /// time only when it carries a timestamp.
     fn record(&mut self, timestamp_ns: u64, age_ns: u64, publish: Duration, stage_ns: &[u32]) {
-        self.stats
-            .end_to_end
-            .record(Duration::from_nanos(now_ns().saturating_sub(timestamp_ns)));
-        self.stats.published += 1;
+        if timestamp_ns != NO_TIMESTAMP {
+            self.stats
+                .end_to_end
+                .record(Duration::from_nanos(age(timestamp_ns)));
+            self.stats.age.record(Duration::from_nanos(age_ns));
+        }
+        add(&mut self.stats.published, 1);
         self.stats.publish.record(publish);
         for (h, &v) in self.stats.stages.iter_mut().zip(stage_ns) {
             h.record(Duration::from_nanos(u64::from(v)));
         }
-        self.stats.age.record(Duration::from_nanos(age_ns));
     }
+}
+
+/// A `timestamp_ns` that carries no time: the scan is never late and its age is not recorded.
+const NO_TIMESTAMP: u64 = 0;
+
+/// Nanoseconds since `timestamp_ns`: 0 for a scan without a timestamp or from a sender whose
+/// clock is ahead.
+fn age(timestamp_ns: u64) -> u64 {
+    if timestamp_ns == NO_TIMESTAMP {
+        0
+    } else {
+        now_ns().saturating_sub(timestamp_ns)
+    }
+}
+
+/// Adds `n` to a counter, saturating at its maximum instead of wrapping.
+fn add(counter: &mut u64, n: u64) {
+    *counter = counter.saturating_add(n);
 }
 
 /// The per-stage times of one scan as the labels header carries them, in nanoseconds.

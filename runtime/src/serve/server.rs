@@ -5,7 +5,13 @@
 //! [`super::hot_path`]) is time-critical. Everything else — opening
 //! services, warming the networks, answering control requests, swapping in a model the
 //! [loader](crate::swap::loader) made ready, housekeeping on the interval tick, the end-of-run
-//! report — is set-up and tear-down around it, and happens between two scans.
+//! report — is set-up and tear-down around it, and happens between two scans. On the tick
+//! the runtime also assesses its health ([`super::health`]) and publishes it on `P/health`.
+//!
+//! Control is never starved: after every scan the loop looks (without blocking) for control
+//! requests and a model the loader made ready, so that under any scan rate — even when a new
+//! scan is always waiting — a request is answered within one scan's processing plus its own
+//! work. An emergency rollback is possible exactly when the runtime is overloaded.
 //!
 //! Bounded latency: the `scans` service keeps one sample per subscriber and overwrites it
 //! when a newer scan arrives unprocessed, so the runtime always works on the newest scan;
@@ -26,11 +32,14 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 
 use super::control::Control;
+use super::health::{HealthConfig, HealthMonitor};
 use super::hot_path::{Core, ServeStats};
+use super::sequence::Sequences;
 use crate::engine::segmenter::{SegmentError, Segmenter};
-use crate::ipc::services::{self, IpcError, ServiceNames, port_error};
+use crate::ipc::services::{self, IpcError, ServiceNames, now_ns, port_error};
 use crate::ipc::wire::{
-    ClassesMessage, ControlRequest, ControlResponse, LabelsHeader, ScanHeader, fixed_str, stage,
+    ClassesMessage, ControlRequest, ControlResponse, HealthMessage, LabelsHeader, ScanHeader,
+    fixed_str, read_fixed_str, stage,
 };
 use crate::scan::point::Point;
 use crate::stats::Histogram;
@@ -56,6 +65,8 @@ pub struct ServeConfig {
     pub bundle_dir: PathBuf,
     /// How `load` builds new models; `None` refuses every `load` (no bundle root).
     pub loader: Option<LoaderSettings>,
+    /// How health is judged.
+    pub health: HealthConfig,
 }
 
 /// Why serving could not start or stopped with an error.
@@ -93,9 +104,11 @@ pub struct Server {
     scans: Subscriber<ipc::Service, [Point], ScanHeader>,
     scans_event: Listener<ipc::Service>,
     classes: Publisher<ipc::Service, ClassesMessage, ()>,
+    health: Publisher<ipc::Service, HealthMessage, ()>,
     control_event: Listener<ipc::Service>,
     core: Core,
     control: Control,
+    monitor: HealthMonitor,
     config: ServeConfig,
 }
 
@@ -121,6 +134,7 @@ struct Ports {
     classes: Publisher<ipc::Service, ClassesMessage, ()>,
     control: ControlServer<ipc::Service, ControlRequest, (), ControlResponse, ()>,
     control_event: Listener<ipc::Service>,
+    health: Publisher<ipc::Service, HealthMessage, ()>,
 }
 
 impl Ports {
@@ -157,6 +171,10 @@ impl Ports {
             .listener_builder()
             .create()
             .map_err(|e| port_error(&names.control_event, "listener", e))?;
+        let health = services::health(&node, names)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| publisher_error(names, &names.health, e))?;
         Ok(Self {
             node,
             labels,
@@ -166,6 +184,7 @@ impl Ports {
             classes,
             control,
             control_event,
+            health,
         })
     }
 }
@@ -227,6 +246,8 @@ impl Server {
             pending: None,
             dir: config.bundle_dir.clone(),
             last_load: Duration::ZERO,
+            serving_since_ns: now_ns(),
+            health: HealthMessage::default(),
         };
         let core = Core {
             bundle_id: fixed_str(&manifest.bundle.id),
@@ -239,16 +260,18 @@ impl Server {
                 stages: (0..stage::COUNT).map(|_| Histogram::new()).collect(),
                 ..ServeStats::default()
             },
-            last_sequence: None,
+            sequences: Sequences::new(),
         };
         Ok(Self {
             node: ports.node,
             scans: ports.scans,
             scans_event: ports.scans_event,
             classes: ports.classes,
+            health: ports.health,
             control_event: ports.control_event,
             core,
             control,
+            monitor: HealthMonitor::new(config.health, config.silence, Instant::now()),
             config,
         })
     }
@@ -265,9 +288,11 @@ impl Server {
             scans,
             scans_event,
             classes,
+            health,
             control_event,
             core,
             control,
+            monitor,
             config,
         } = self;
         let waitset = WaitSetBuilder::new()
@@ -284,6 +309,7 @@ impl Server {
             .map_err(|e| ServeError::Wait(format!("{e:?}")))?;
         let mut stop = None;
         let mut silent = false;
+        let mut last_scan = None;
         let on_event = |id: WaitSetAttachmentId<ipc::Service>| {
             if id.has_event_from(&scan_guard) {
                 let mut woke = Instant::now();
@@ -293,8 +319,17 @@ impl Server {
                 while let Ok(Some(sample)) = scans.receive() {
                     core.handle(&sample, woke);
                     drop(sample);
-                    // A scan that arrived while this one was processed waits from now.
+                    last_scan = Some(woke);
+                    // A scan that arrived while this one was processed waits from now,
+                    // through the control work below.
                     woke = Instant::now();
+                    // Between two scans: requests and ready models get their turn, and a
+                    // SIGINT or SIGTERM stops the loop even when a new scan always waits.
+                    control.poll(core, classes);
+                    if node.wait(Duration::ZERO).is_err() {
+                        stop = Some(StopReason::Signal);
+                        return CallbackProgression::Stop;
+                    }
                     if config
                         .max_scans
                         .is_some_and(|m| core.stats.received + core.stats.dropped >= m)
@@ -306,7 +341,7 @@ impl Server {
             } else if id.has_missed_deadline(&scan_guard) {
                 if !silent {
                     silent = true;
-                    core.stats.silences += 1;
+                    core.stats.silences = core.stats.silences.saturating_add(1);
                     log::warn!(
                         "no scan on `{}` for {:?}: cleaning up dead nodes",
                         config.names.scans,
@@ -320,6 +355,16 @@ impl Server {
             } else if id.has_event_from(&tick) {
                 // Late joiners of `classes` get the table on the next connection update.
                 let _ = classes.update_connections();
+                let now = Instant::now();
+                let assessment = monitor.assess(now, &core.stats, last_scan);
+                control.health = assessment.message(
+                    now,
+                    now_ns(),
+                    (&read_fixed_str(&core.bundle_id), core.bundle_version),
+                    control.serving_since_ns,
+                    config.silence,
+                );
+                let _ = health.send_copy(control.health);
                 // A swap whose wake-up was lost is still picked up.
                 control.poll(core, classes);
             }

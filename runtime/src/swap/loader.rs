@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use crate::bundle::manifest::{BundleKind, Manifest};
 use crate::bundle::root::BundleRoot;
-use crate::bundle::verify::verify;
+use crate::bundle::verify::{Policy, verify_with};
 use crate::classes::TrainId;
 use crate::engine::load::{LoadedBundle, load_full, load_head};
 use crate::engine::segmenter::{ReadyHead, Segmenter, warm_networks};
@@ -37,6 +37,8 @@ pub struct LoaderSettings {
     pub helper: bool,
     /// Most classes a bundle may have (the wire's class table capacity).
     pub max_classes: usize,
+    /// The limits every bundle is verified against.
+    pub policy: Policy,
 }
 
 /// What the serving thread asks of the loader.
@@ -114,11 +116,15 @@ impl Loader {
                         Job::Retire(model, dir) => {
                             // The rollback target before this one is dropped here.
                             state.previous = Some((model, dir));
+                            release_freed_memory();
                             continue;
                         }
                         Job::Load(path) => state.load(&path),
                         Job::Rollback => state.rollback(),
                     };
+                    if outcome.is_err() {
+                        release_freed_memory();
+                    }
                     if let Ok(ready) = &outcome {
                         state.served = Served {
                             manifest: ready.model.manifest().clone(),
@@ -176,12 +182,41 @@ impl Loader {
     }
 }
 
+/// Gives the memory of dropped models back to the operating system. glibc keeps freed
+/// memory in its per-thread arenas, so without this a runtime that swaps every minute keeps
+/// the high-water mark of three models (serving, rollback target, the one being built)
+/// resident for good, and its memory cannot be watched for leaks.
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free heap memory to the OS; it touches no live object.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
+/// How long shutting down waits for the loader to finish the build in progress.
+const SHUTDOWN_WAIT: Duration = Duration::from_secs(2);
+
 impl Drop for Loader {
+    /// Stops the loader: joined when it ends within [`SHUTDOWN_WAIT`] (it ends after the
+    /// build in progress), otherwise left to end with the process, so that no bundle —
+    /// however slow or hostile — holds up the runtime's shutdown.
     fn drop(&mut self) {
         self.jobs = None;
-        while self.outcomes.try_recv().is_ok() {}
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
+        let Some(thread) = self.thread.take() else {
+            return;
+        };
+        let deadline = Instant::now() + SHUTDOWN_WAIT;
+        while !thread.is_finished() && Instant::now() < deadline {
+            while self.outcomes.try_recv().is_ok() {}
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if thread.is_finished() {
+            let _ = thread.join();
+        } else {
+            log::warn!(
+                "the loader is still building a bundle after {SHUTDOWN_WAIT:?}; stopping without it"
+            );
         }
     }
 }
@@ -213,15 +248,14 @@ impl LoaderState {
             .spawn(move || -> Result<Built, SwapError> {
                 // Serving keeps its CPU share; a refusal only costs it.
                 let _ = lower_current_thread_priority();
-                let verified = verify(&build_dir)?;
+                let verified = verify_with(&build_dir, &settings.policy)?;
                 let manifest = &verified.manifest;
-                if manifest.sensor != serving_sensor {
+                if let Some(d) = manifest.sensor.difference(&serving_sensor) {
                     return Err(SwapError::Sensor {
                         bundle: build_dir.clone(),
                         found: manifest.sensor.name.clone(),
-                        found_image: [manifest.sensor.image.height, manifest.sensor.image.width],
                         serving: serving_sensor.name.clone(),
-                        serving_image: [serving_sensor.image.height, serving_sensor.image.width],
+                        difference: Box::new(d),
                     });
                 }
                 if manifest.classes.len() > settings.max_classes {

@@ -15,6 +15,7 @@ use crate::bundle::root::RootError;
 use crate::bundle::verify::BundleError;
 use crate::engine::load::LoadError;
 use crate::engine::segmenter::{ReadyHead, SegmentError, Segmenter};
+use crate::scan::sensor::SensorDifference;
 
 pub mod loader;
 
@@ -72,19 +73,21 @@ pub enum SwapError {
     },
     /// The bundle was made for another sensor than the one being served.
     #[error(
-        "bundle {bundle}: made for sensor `{found}` ({found_image:?}), but the runtime serves `{serving}` ({serving_image:?})"
+        "bundle {bundle}: made for sensor `{found}`, but the runtime serves `{serving}`: sensor.{} is {} in the bundle, {} in the served model",
+        difference.key,
+        difference.this,
+        difference.other
     )]
     Sensor {
         /// The bundle directory.
         bundle: PathBuf,
         /// The bundle's sensor name.
         found: String,
-        /// Its image size.
-        found_image: [usize; 2],
         /// The served sensor's name.
         serving: String,
-        /// Its image size.
-        serving_image: [usize; 2],
+        /// The first sensor setting that differs (e.g. `max_points`), the bundle's value
+        /// first.
+        difference: Box<SensorDifference>,
     },
     /// The class table does not fit the wire's class table.
     #[error("bundle {bundle}: {classes} classes exceed the {max} the `classes` service carries")]

@@ -153,12 +153,15 @@ fn at<'a>(table: &'a mut toml::Table, path: &[&str]) -> &'a mut toml::Value {
     &mut t[*last]
 }
 
-/// Replaces file `name` of the bundle with `bytes` and lists their hash in the manifest
-/// (everywhere the old hash stood), so that only the content, not the hash, is wrong.
+/// Replaces file `name` of the bundle with `bytes` and lists their hash (everywhere the old
+/// hash stood) and size in the manifest, so that only the content, not the hash, is wrong.
 fn replace_with_hash(dir: &Path, name: &str, bytes: &[u8]) {
     let old = sha256_hex(&std::fs::read(dir.join(name)).unwrap());
     std::fs::write(dir.join(name), bytes).unwrap();
     edit_manifest(dir, |t| t.replace(&old, &sha256_hex(bytes)));
+    edit_manifest_value(dir, |m| {
+        *at(m, &["sizes", name]) = (bytes.len() as i64).into()
+    });
 }
 
 fn refusal(dir: &Path) -> String {

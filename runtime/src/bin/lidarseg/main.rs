@@ -13,7 +13,7 @@ mod vehicle;
 use clap::{Parser, Subcommand};
 
 use serving::{control, inspect, project, serve};
-use vehicle::{adapt, demo, replay};
+use vehicle::{adapt, demo, replay, soak};
 
 /// Few-shot LiDAR semantic segmentation on the vehicle.
 #[derive(Debug, Parser)]
@@ -49,6 +49,10 @@ enum Command {
     Load(control::LoadArgs),
     /// Asks a running runtime to go back to the bundle it served before the last swap.
     Rollback(control::TargetArgs),
+    /// Serves for a long time at the sensor's rate with a swap every minute, sampling the
+    /// runtime's memory, threads, open files and counters; fails on growth or on a scan
+    /// that went unaccounted.
+    Soak(soak::SoakArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -67,5 +71,6 @@ fn main() -> anyhow::Result<()> {
         Command::Status(args) => control::status(args),
         Command::Load(args) => control::load(args),
         Command::Rollback(args) => control::rollback(args),
+        Command::Soak(args) => soak::run(args),
     }
 }

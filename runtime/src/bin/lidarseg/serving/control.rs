@@ -7,7 +7,7 @@ use std::time::Duration;
 use anyhow::Context;
 
 use lidarseg_runtime::ipc::control::ControlClient;
-use lidarseg_runtime::ipc::services::ServiceNames;
+use lidarseg_runtime::ipc::services::{ServiceNames, now_ns};
 use lidarseg_runtime::ipc::wire::{ControlRequest, ControlResponse, answer};
 use lidarseg_runtime::ipc::wire::{MAX_CLASSES, read_fixed_str};
 use lidarseg_runtime::serve::config::RuntimeConfig;
@@ -92,8 +92,24 @@ pub fn print_response(response: &ControlResponse) {
         .collect();
     println!("classes ({}): {}", classes.count, names.join(", "));
     println!(
-        "scans: {} received, {} published, {} dropped, {} errors, {} late",
-        response.received, response.published, response.dropped, response.errors, response.late
+        "scans: {} received, {} published, {} dropped, {} errors, {} late, {} send failures, {} out of order, {} publisher changes",
+        response.received,
+        response.published,
+        response.dropped,
+        response.errors,
+        response.late,
+        response.send_failures,
+        response.out_of_order,
+        response.publisher_changes
+    );
+    let health = &response.health;
+    let ago = |ns: u64| (now_ns().saturating_sub(ns)) as f64 / 1e9;
+    println!(
+        "health: {} for {:.0} s ({}); serving this bundle for {:.0} s",
+        health.level_name(),
+        ago(health.level_since_ns),
+        health.reason(),
+        ago(health.serving_since_ns)
     );
     let ms = |ns: u64| ns as f64 / 1e6;
     for (name, l) in [

@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 
 use lidarseg_runtime::bundle::root::BundleRoot;
+use lidarseg_runtime::bundle::verify::verify_with;
 use lidarseg_runtime::classes::DatasetClasses;
-use lidarseg_runtime::engine::load::open_full;
+use lidarseg_runtime::engine::load::load_full;
 use lidarseg_runtime::engine::segmenter::Segmenter;
 use lidarseg_runtime::ipc::services::ServiceNames;
 use lidarseg_runtime::ipc::wire::{MAX_CLASSES, stage};
@@ -52,7 +53,7 @@ pub fn load_segmenter(
         config.validate().map_err(|e| e.in_file(config_path))?;
     }
     let classes = DatasetClasses::load(&config.classes)?;
-    let loaded = open_full(bundle, config.threads)?;
+    let loaded = load_full(&verify_with(bundle, &config.policy())?, config.threads)?;
     let knn = knn_of(&config, config_path)?;
     let segmenter = Segmenter::new(loaded, knn, classes.ignore_id(), config.helper_thread)?;
     Ok((config, segmenter))
@@ -94,7 +95,9 @@ pub fn serve_config(
             ignore: segmenter.ignore(),
             helper: config.helper_thread,
             max_classes: MAX_CLASSES,
+            policy: config.policy(),
         }),
+        health: config.health,
     })
 }
 
@@ -145,8 +148,17 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
     let reason = server.run()?;
     let s = server.stats();
     println!(
-        "stopped ({reason:?}): {} scans received, {} labels published, {} dropped, {} errors, {} late, {} send failures, {} silences, {} swaps",
-        s.received, s.published, s.dropped, s.errors, s.late, s.send_failures, s.silences, s.swaps
+        "stopped ({reason:?}): {} scans received, {} labels published, {} dropped, {} errors, {} late, {} send failures, {} out of order, {} publisher changes, {} silences, {} swaps",
+        s.received,
+        s.published,
+        s.dropped,
+        s.errors,
+        s.late,
+        s.send_failures,
+        s.out_of_order,
+        s.publisher_changes,
+        s.silences,
+        s.swaps
     );
     let rows: Vec<(&str, &_)> = stage::NAMES
         .iter()

@@ -23,9 +23,7 @@ use lidarseg_runtime::classes::DatasetClasses;
 use lidarseg_runtime::scan::sensor::SensorConfig;
 use lidarseg_runtime::tools::metrics::Scores;
 
-use super::demo::{
-    ChildGuard, DemoArgs, SEQUENCE, draw, ensure_data, start_runtime, wait_for_runtime_exit,
-};
+use super::demo::{DemoArgs, SEQUENCE, draw, ensure_data, start_runtime, stop_runtime};
 use super::drive::{DriveReport, LabelledScan, drive_until};
 use super::report::print_drive;
 use super::scans::ScanSource;
@@ -223,19 +221,6 @@ fn print_before_after(before: &Scores, after: &Scores) {
     }
 }
 
-/// Asks the runtime to stop (SIGINT, as an operator would) and waits for it.
-fn stop_runtime(runtime: &mut ChildGuard) -> anyhow::Result<()> {
-    if let Some(child) = &runtime.0 {
-        let pid = libc::pid_t::try_from(child.id()).context("the runtime's process id")?;
-        // SAFETY: kill(2) with a valid signal on a child this process spawned and has not
-        // reaped; it touches no memory of ours.
-        unsafe {
-            libc::kill(pid, libc::SIGINT);
-        }
-    }
-    wait_for_runtime_exit(runtime)
-}
-
 /// Runs `demo --adapt`.
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let demo_started = Instant::now();
@@ -254,7 +239,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
 
     let mut source = ScanSource::dataset(&data, SEQUENCE, Some(args.frames as usize), &classes)?;
     let prefix = format!("lidarseg-demo-{}", std::process::id());
-    let mut runtime = start_runtime(args, &args.bundle, &prefix, None, Some(&root))?;
+    let mut runtime = start_runtime(&args.config, &args.bundle, &prefix, None, Some(&root))?;
     let state = Arc::new(AtomicU8::new(RUNNING));
     let drive_started = Instant::now();
     let plan = Plan {

@@ -171,10 +171,10 @@ pub fn ensure_data(args: &DemoArgs, data: &Path, sequences: &[u32]) -> anyhow::R
     Ok(())
 }
 
-/// Starts `lidarseg serve` on `bundle` under `prefix`: stopping by itself after `max_scans`
+/// Starts `lidarseg serve` with the runtime config `config` on `bundle` under `prefix`: stopping by itself after `max_scans`
 /// scans when given, taking `load` requests from `root` when given.
 pub fn start_runtime(
-    args: &DemoArgs,
+    config: &Path,
     bundle: &Path,
     prefix: &str,
     max_scans: Option<usize>,
@@ -187,7 +187,7 @@ pub fn start_runtime(
         .arg("--bundle")
         .arg(bundle)
         .arg("--config")
-        .arg(&args.config)
+        .arg(config)
         .args(["--prefix", prefix]);
     if let Some(n) = max_scans {
         command.args(["--max-scans", &n.to_string()]);
@@ -214,6 +214,19 @@ pub fn wait_for_runtime_exit(runtime: &mut ChildGuard) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Asks the runtime to stop (SIGINT, as an operator would) and waits for it.
+pub fn stop_runtime(runtime: &mut ChildGuard) -> anyhow::Result<()> {
+    if let Some(child) = &runtime.0 {
+        let pid = libc::pid_t::try_from(child.id()).context("the runtime's process id")?;
+        // SAFETY: kill(2) with a valid signal on a child this process spawned and has not
+        // reaped; it touches no memory of ours.
+        unsafe {
+            libc::kill(pid, libc::SIGINT);
+        }
+    }
+    wait_for_runtime_exit(runtime)
 }
 
 /// Draws `kept` into `png`.
@@ -246,7 +259,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
 
     let prefix = format!("lidarseg-demo-{}", std::process::id());
     let scans = source.distinct();
-    let mut runtime = start_runtime(args, &args.bundle, &prefix, Some(scans), None)?;
+    let mut runtime = start_runtime(&args.config, &args.bundle, &prefix, Some(scans), None)?;
     let options = args.drive_options(&prefix, scans, &source, &sensor);
     let report = drive(&mut source, &classes, &options)?;
     wait_for_runtime_exit(&mut runtime)?;

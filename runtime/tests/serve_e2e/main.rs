@@ -3,24 +3,32 @@
 //! vehicle: labels equal the in-process engine's, every scan ends as labels or a counted
 //! drop, malformed scans get error-flagged labels and serving goes on, a second runtime on the
 //! same prefix is refused, and real scans of two sensors (read from `../shared/data/real/`
-//! where present) are served without an error flag.
+//! where present) are served without an error flag. Hostile input — malformed scans, odd
+//! sequences, bundle files that are not what they claim, services created with other
+//! settings — is in [`hostile`]; signed bundles in [`signed`].
 
+#[path = "../common/mod.rs"]
 mod common;
+mod hostile;
+mod signed;
 
 use common::output_text;
 
+use std::ffi::OsStr;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use lidarseg_runtime::Point;
 use lidarseg_runtime::classes::DatasetClasses;
 use lidarseg_runtime::engine::load::open_full;
 use lidarseg_runtime::engine::segmenter::Segmenter;
+use lidarseg_runtime::ipc::control::ControlClient;
 use lidarseg_runtime::ipc::services::ServiceNames;
 use lidarseg_runtime::ipc::vehicle::{LabelsReceiver, ScanSender};
-use lidarseg_runtime::ipc::wire::{ScanHeader, errors, flags, stage};
+use lidarseg_runtime::ipc::wire::{ControlRequest, ScanHeader, errors, flags, stage};
 use lidarseg_runtime::projection::knn::KnnRefiner;
 use lidarseg_runtime::serve::config::RuntimeConfig;
 
@@ -71,12 +79,18 @@ fn spawn_runtime(prefix: &str) -> (Runtime, String) {
 }
 
 fn spawn_runtime_with(prefix: &str, bundle: &Path) -> (Runtime, String) {
+    spawn_runtime_args(prefix, bundle, &[])
+}
+
+/// `lidarseg serve` on `bundle` and `prefix` with `extra` arguments, and its first line.
+fn spawn_runtime_args(prefix: &str, bundle: &Path, extra: &[&OsStr]) -> (Runtime, String) {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let mut child = Command::new(env!("CARGO_BIN_EXE_lidarseg"))
         .current_dir(repo())
         .args(["serve", "--bundle"])
         .arg(bundle)
         .args(["--prefix", prefix])
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -223,6 +237,129 @@ fn a_second_runtime_on_the_same_prefix_is_refused() {
     );
 }
 
+/// A copy of the default bundle in `root`/`name`; returns its directory.
+fn copy_bundle(root: &Path, name: &str) -> PathBuf {
+    let copy = root.join(name);
+    std::fs::create_dir(&copy).unwrap();
+    for file in ["manifest.toml", "backbone.onnx", "head.onnx"] {
+        std::fs::copy(bundle().join(file), copy.join(file)).unwrap();
+    }
+    copy
+}
+
+/// Sends SIGINT to `runtime`; how long it took to exit, or `None` if it still ran after
+/// `limit`.
+fn interrupt(runtime: &mut Runtime, limit: Duration) -> Option<Duration> {
+    let pid = libc::pid_t::try_from(runtime.0.id()).unwrap();
+    let asked = Instant::now();
+    // SAFETY: kill(2) on the child this test spawned and has not reaped.
+    unsafe {
+        libc::kill(pid, libc::SIGINT);
+    }
+    while asked.elapsed() < limit {
+        if runtime.0.try_wait().unwrap().is_some() {
+            return Some(asked.elapsed());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    None
+}
+
+/// The engine's processing period, from a few scans sent one at a time.
+fn processing_period(
+    sender: &mut ScanSender,
+    receiver: &LabelsReceiver,
+    points: &[Point],
+) -> Duration {
+    let mut totals = Vec::new();
+    for _ in 0..4 {
+        sender.send(points, 1).unwrap();
+        let labels = receiver.receive(Duration::from_secs(20)).unwrap().unwrap();
+        totals.push(labels.user_header().stage_ns[stage::TOTAL]);
+    }
+    totals.sort_unstable();
+    Duration::from_nanos(u64::from(totals[totals.len() / 2]))
+}
+
+/// Publishes `points` at three times the rate `period` allows until `stop`, taking the labels;
+/// returns the scans sent and the drops the labels reported.
+fn overload(
+    names: &ServiceNames,
+    points: &[Point],
+    period: Duration,
+    stop: &AtomicBool,
+) -> (u64, u64) {
+    let mut sender = ScanSender::new(names, "overload-control-vehicle", 40_000, 0).unwrap();
+    let receiver = LabelsReceiver::new(names, "overload-control-vehicle-rx").unwrap();
+    let (mut sent, mut dropped) = (0u64, 0u64);
+    while !stop.load(Ordering::SeqCst) {
+        let due = Instant::now() + period / 3;
+        while let Some(l) = receiver
+            .receive(due.saturating_duration_since(Instant::now()))
+            .unwrap()
+        {
+            dropped += u64::from(l.user_header().dropped_before);
+            if Instant::now() >= due {
+                break;
+            }
+        }
+        sender.send(points, 1).unwrap();
+        sent += 1;
+    }
+    (sent, dropped)
+}
+
+/// While scans arrive three times faster than the runtime processes them, `status`, `load`
+/// and `rollback` are each answered, and SIGINT stops the runtime: control is never starved.
+#[test]
+fn control_is_answered_and_sigint_stops_the_runtime_under_overload() {
+    let prefix = format!("lidarseg-e2e-overload-control-{}", std::process::id());
+    let root = tempfile::tempdir().unwrap();
+    copy_bundle(root.path(), "copy");
+    let (mut runtime, ready) = spawn_runtime_args(
+        &prefix,
+        &bundle(),
+        &["--bundle-root".as_ref(), root.path().as_os_str()],
+    );
+    assert!(ready.starts_with("serving"), "{ready}");
+    let names = ServiceNames::new(&prefix);
+    let points = scan(30_000, 23);
+    let period = {
+        let mut sender = ScanSender::new(&names, "overload-control-probe", 40_000, 0).unwrap();
+        let receiver = LabelsReceiver::new(&names, "overload-control-probe-rx").unwrap();
+        processing_period(&mut sender, &receiver, &points)
+    };
+    let stop = AtomicBool::new(false);
+    let client = ControlClient::new(&names, "overload-control-client").unwrap();
+    let (answers, exited, (sent, dropped)) = std::thread::scope(|scope| {
+        let publisher = scope.spawn(|| overload(&names, &points, period, &stop));
+        // Let the overload build up.
+        std::thread::sleep(period * 10);
+        let mut answers = Vec::new();
+        for (what, request) in [
+            ("status", ControlRequest::status()),
+            ("load", ControlRequest::load("copy").unwrap()),
+            ("rollback", ControlRequest::rollback()),
+        ] {
+            let asked = Instant::now();
+            let answer = client.request(request, Duration::from_secs(60)).unwrap();
+            assert!(answer.is_ok(), "{what}: {}", answer.message());
+            answers.push((what, asked.elapsed()));
+        }
+        let exited = interrupt(&mut runtime, Duration::from_secs(10));
+        stop.store(true, Ordering::SeqCst);
+        (answers, exited, publisher.join().unwrap())
+    });
+    println!(
+        "overload of {sent} scans at 3x a {period:?} processing period ({dropped} dropped): answers {answers:?}; SIGINT stopped the runtime after {exited:?}"
+    );
+    assert!(dropped > 0, "the scans did not overload the runtime");
+    assert!(
+        exited.is_some(),
+        "SIGINT did not stop the overloaded runtime within 10 s"
+    );
+}
+
 #[test]
 fn overload_keeps_only_the_newest_scan_waiting() {
     let prefix = format!("lidarseg-e2e-overload-{}", std::process::id());
@@ -233,15 +370,7 @@ fn overload_keeps_only_the_newest_scan_waiting() {
     let receiver = LabelsReceiver::new(&names, "overload-vehicle-rx").unwrap();
     let points = scan(30_000, 21);
 
-    // The engine's processing period, from a few scans sent one at a time.
-    let mut totals = Vec::new();
-    for _ in 0..4 {
-        sender.send(&points, 1).unwrap();
-        let labels = receiver.receive(Duration::from_secs(20)).unwrap().unwrap();
-        totals.push(labels.user_header().stage_ns[stage::TOTAL]);
-    }
-    totals.sort_unstable();
-    let period = Duration::from_nanos(u64::from(totals[totals.len() / 2]));
+    let period = processing_period(&mut sender, &receiver, &points);
 
     // Publish three times faster than that.
     let sent = 30u64;
