@@ -214,8 +214,9 @@ fn watch(
     Ok((samples, swaps))
 }
 
-/// What failed: unaccounted scans, refused swaps, growth after the first swap (the peaks of
-/// memory, threads and open files in the second half against the first).
+/// What failed: unaccounted scans, refused swaps, growth after the first swap: the peak of
+/// memory, and the lowest count of threads and of open files, in the second half against
+/// the first.
 fn verdict(report: &SoakReport, args: &SoakArgs) -> Vec<String> {
     let mut failures = Vec::new();
     if report.unanswered > 0 {
@@ -255,13 +256,19 @@ fn verdict(report: &SoakReport, args: &SoakArgs) -> Vec<String> {
             "memory grew: peak {rss_early} KiB in the first half after the first swap, {rss_late} KiB in the second (limit {limit:.0} KiB)"
         ));
     }
+    // A thread or open file that stays raises the lowest count; the highest also catches a
+    // model being swapped (its build and helper threads), which is no growth.
+    let low =
+        |half: &[&Sample], f: fn(&Sample) -> u64| half.iter().map(|s| f(s)).min().unwrap_or(0);
     for (what, f) in [
         ("threads", (|s: &Sample| s.threads) as fn(&Sample) -> u64),
         ("open files", |s: &Sample| s.open_files),
     ] {
-        let (a, b) = (peak(early, f), peak(late, f));
+        let (a, b) = (low(early, f), low(late, f));
         if b > a {
-            failures.push(format!("{what} grew from {a} to {b}"));
+            failures.push(format!(
+                "{what} grew: at least {a} in the first half after the first swap, at least {b} in the second"
+            ));
         }
     }
     failures
