@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use crate::config::InvalidValue;
-use crate::ipc::wire::{HealthMessage, fixed_str};
+use crate::ipc::wire::{BUNDLE_ID_BYTES, HealthMessage, fixed_str};
 
 use super::hot_path::ServeStats;
 
@@ -134,13 +134,13 @@ impl Assessment {
 }
 
 impl Assessment {
-    /// The wire form, at `now` (`now_ns` on the epoch clock), for bundle `bundle_id`
-    /// `version` serving since `serving_since_ns`.
+    /// The wire form, at `now` (`now_ns` on the epoch clock), for the bundle of wire id
+    /// `bundle.0` and version `bundle.1` serving since `serving_since_ns`.
     pub fn message(
         &self,
         now: Instant,
         now_ns: u64,
-        bundle: (&str, u32),
+        bundle: ([u8; BUNDLE_ID_BYTES], u32),
         serving_since_ns: u64,
         silence: Duration,
     ) -> HealthMessage {
@@ -159,7 +159,7 @@ impl Assessment {
             dropped: count(self.dropped),
             errors: count(self.errors),
             reserved: 0,
-            bundle_id: fixed_str(bundle.0),
+            bundle_id: bundle.0,
             reason: fixed_str(&self.reason(silence)),
         }
     }

@@ -39,7 +39,7 @@ use crate::engine::segmenter::{SegmentError, Segmenter};
 use crate::ipc::services::{self, IpcError, ServiceNames, now_ns, port_error};
 use crate::ipc::wire::{
     ClassesMessage, ControlRequest, ControlResponse, HealthMessage, LabelsHeader, ScanHeader,
-    fixed_str, read_fixed_str, stage,
+    fixed_str, stage,
 };
 use crate::scan::point::Point;
 use crate::stats::Histogram;
@@ -360,7 +360,7 @@ impl Server {
                 control.health = assessment.message(
                     now,
                     now_ns(),
-                    (&read_fixed_str(&core.bundle_id), core.bundle_version),
+                    (core.bundle_id, core.bundle_version),
                     control.serving_since_ns,
                     config.silence,
                 );

@@ -218,11 +218,7 @@ fn over_ipc(
         .collect();
     rows.push(StageRow::of("publish", &served.publish));
     rows.push(StageRow::of("end-to-end", &report.end_to_end));
-    anyhow::ensure!(
-        report.unanswered() == 0,
-        "{} scans got neither labels nor a drop count",
-        report.unanswered()
-    );
+    report.ensure_accounted()?;
     Ok(BenchReport::new(
         &manifest,
         "ipc",

@@ -275,11 +275,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         .map_err(|_| anyhow::anyhow!("the adapting thread panicked"))??;
     println!();
     print_drive(&report, &classes);
-    anyhow::ensure!(
-        report.unanswered() == 0,
-        "{} scans got neither labels nor a drop count",
-        report.unanswered()
-    );
+    report.ensure_accounted()?;
     let first = report.served.bundle_version;
     let (before, after) = match (
         report.by_version.get(&first),

@@ -265,11 +265,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     wait_for_runtime_exit(&mut runtime)?;
     println!();
     print_drive(&report, &classes);
-    anyhow::ensure!(
-        report.unanswered() == 0,
-        "{} scans got neither labels nor a drop count",
-        report.unanswered()
-    );
+    report.ensure_accounted()?;
     let kept = report
         .kept
         .values()

@@ -102,6 +102,16 @@ impl DriveReport {
         self.sent.saturating_sub(self.labelled + self.dropped)
     }
 
+    /// Fails naming how many scans were lost (neither labelled nor reported dropped).
+    pub fn ensure_accounted(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.unanswered() == 0,
+            "{} scans got neither labels nor a drop count",
+            self.unanswered()
+        );
+        Ok(())
+    }
+
     /// The bundle that labelled the scans, as `id version N`.
     pub fn bundle(&self) -> String {
         format!(
