@@ -13,8 +13,8 @@ use burn::module::Module;
 use burn::tensor::Device;
 use lidarseg_export::model::{ModelConfig, SegmentationModel, stage_costs};
 use lidarseg_export::onnx::graph::encode;
-use lidarseg_export::onnx::model::{backbone_graph, head_graph};
-use lidarseg_runtime::engine::network::Network;
+use lidarseg_export::onnx::model::{TailLayout, backbone_graph, head_graph};
+use lidarseg_runtime::engine::network::{Network, profile_pair};
 use tract_onnx::prelude::*;
 
 const HEIGHT: usize = 64;
@@ -72,7 +72,12 @@ fn time_model(
         .map(|s| 2.0 * s.macs as f64)
         .sum::<f64>()
         / 1e9;
-    let backbone = encode(&backbone_graph(&model.backbone, HEIGHT, WIDTH)?);
+    let backbone = encode(&backbone_graph(
+        &model.backbone,
+        HEIGHT,
+        WIDTH,
+        TailLayout::CURRENT,
+    )?);
     let head = encode(&head_graph(&model.heads, HEIGHT, WIDTH)?);
     println!(
         "model `{preset}` with a {CLASSES}-class head at {HEIGHT}x{WIDTH}: {:.3} M parameters, {gflop:.2} GFLOP, ONNX {} + {} bytes, {runs} runs",
@@ -115,15 +120,8 @@ fn time_model(
             "  backbone + head median {t50:7.1} ms  p90 {t90:7.1}  max {tmax:7.1}  ({:.1} GFLOP/s)",
             gflop / (t50 / 1e3)
         );
-        let features = b.run(input.clone().into())?;
-        let mut ops = b.profile(input.clone().into())?;
-        ops.extend(h.profile(features)?);
-        ops.sort_by_key(|o| std::cmp::Reverse(o.time));
-        let line: Vec<String> = ops
-            .iter()
-            .take(8)
-            .map(|o| format!("{} x{} {:.1}", o.op, o.nodes, o.time.as_secs_f64() * 1e3))
-            .collect();
+        let ops = profile_pair(&mut b, &mut h, input.clone().into())?;
+        let line: Vec<String> = ops.iter().take(8).map(ToString::to_string).collect();
         println!("  per op (ms): {}", line.join(", "));
     }
     Ok(())

@@ -2,7 +2,8 @@
 //! warmed, one reused input tensor), on a projected street scan: the tract half of
 //! `compare_onnxruntime.sh`, which times the same ONNX files in onnxruntime right after.
 //!
-//! `cargo bench --workspace --bench networks -- [BUNDLE] [THREADS] [RUNS]`
+//! `cargo bench --workspace --bench networks -- [BUNDLE] [THREADS] [RUNS]`; prints the medians,
+//! then where one profiled run's time went per tract operator.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -10,6 +11,7 @@ use std::time::{Duration, Instant};
 use tract_onnx::prelude::*;
 
 use lidarseg_runtime::engine::load::open_full;
+use lidarseg_runtime::engine::network::profile_pair;
 use lidarseg_runtime::projection::{CHANNELS, RangeProjector};
 use lidarseg_runtime::tools::street::street_scan;
 
@@ -60,6 +62,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         median_ms(backbone),
         median_ms(head),
         median_ms(total)
+    );
+    let ops = profile_pair(
+        &mut loaded.backbone,
+        &mut loaded.head,
+        TValue::from_const(input),
+    )?;
+    let line: Vec<String> = ops.iter().take(10).map(ToString::to_string).collect();
+    println!(
+        "tract        per op (ms, one profiled run): {}",
+        line.join(", ")
     );
     Ok(())
 }

@@ -13,6 +13,7 @@ use tempfile::TempDir;
 use lidarseg_export::bundle::build::{BundleMeta, build_bundle};
 use lidarseg_export::bundle::write::write_bundle_dir;
 use lidarseg_export::model::{ModelConfig, SegmentationModel};
+use lidarseg_export::onnx::model::TailLayout;
 use lidarseg_runtime::Point;
 use lidarseg_runtime::bundle::manifest::{BundleKind, TrainingInfo};
 use lidarseg_runtime::classes::DatasetClasses;
@@ -79,6 +80,7 @@ pub fn tiny_meta(id: &str, table: ClassTable) -> BundleMeta {
             run: "tests".to_string(),
             metrics: Default::default(),
         },
+        layout: TailLayout::CURRENT,
     }
 }
 

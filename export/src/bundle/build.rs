@@ -15,7 +15,9 @@ use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use crate::model::{ModelConfig, SegmentationModel};
 use crate::onnx::graph::encode;
-use crate::onnx::model::{FEATURES, INPUT, LOGITS, OnnxExportError, backbone_graph, head_graph};
+use crate::onnx::model::{
+    FEATURES, INPUT, LOGITS, OnnxExportError, TailLayout, backbone_graph, head_graph,
+};
 
 /// Why a model could not be made into a bundle.
 #[derive(Debug, thiserror::Error)]
@@ -46,6 +48,8 @@ pub struct BundleMeta {
     pub classes: ClassTable,
     /// The run that made the weights.
     pub training: TrainingInfo,
+    /// How the backbone's tail is written (which decides the backbone's id).
+    pub layout: TailLayout,
 }
 
 /// A bundle ready to be written: the manifest and every file, manifest included.
@@ -78,7 +82,7 @@ pub fn build_bundle(
         )));
     }
     let c = config.feature_channels();
-    let backbone = encode(&backbone_graph(&model.backbone, h, w)?);
+    let backbone = encode(&backbone_graph(&model.backbone, h, w, meta.layout)?);
     let head = encode(&head_graph(&model.heads, h, w)?);
     let backbone_id = sha256_hex(&backbone);
     let mut files = BTreeMap::new();

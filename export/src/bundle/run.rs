@@ -9,6 +9,7 @@ use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use crate::eval::metrics::Scores;
 use crate::fewshot::finetune::FewShotRecord;
+use crate::onnx::model::TailLayout;
 use crate::run::checkpoint::SavedRun;
 use crate::run::device::inference_device;
 use crate::run::dir::{CheckpointError, read_toml};
@@ -113,6 +114,10 @@ pub fn export_run(
             run: format!("{} (epoch {})", run.display(), saved.state.epochs_done),
             metrics: run_metrics(&saved.dir.path("eval.json"))?,
         },
+        layout: fewshot
+            .as_ref()
+            .and_then(|f| f.backbone_layout)
+            .unwrap_or(TailLayout::CURRENT),
     };
     let built = build_bundle(&saved.model, &saved.model_config, meta, options.kind)?;
     write_bundle_dir(out, &built.files)?;

@@ -15,6 +15,7 @@ mod scan_bar;
 mod stats;
 mod synth;
 mod train;
+mod upgrade;
 
 use clap::{Parser, Subcommand};
 
@@ -53,6 +54,9 @@ enum Command {
     Reproduce(reproduce::ReproduceArgs),
     /// Writes a run's latest checkpoint as an ONNX model bundle (or a head-only bundle).
     Export(export::ExportArgs),
+    /// Writes a bundle again with today's ONNX writer from its own files (same weights, a
+    /// faster graph), checked in tract against the bundle before it is written.
+    Upgrade(upgrade::UpgradeArgs),
     /// Copies a bundle atomically into a running runtime's bundle root and asks it to load
     /// the bundle; prints the runtime's answer.
     Deploy(deploy::DeployArgs),
@@ -76,6 +80,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Finetune(a) => finetune::run(&a),
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Export(a) => export::run(&a),
+        Command::Upgrade(a) => upgrade::run(&a),
         Command::Deploy(a) => deploy::run(&a),
         Command::Keygen(a) => keys::run_keygen(&a),
         Command::Sign(a) => keys::run_sign(&a),

@@ -25,6 +25,7 @@ use lidarseg_runtime::engine::load::{LoadError, load_full};
 use lidarseg_runtime::engine::network::NetworkError;
 
 use crate::model::{ModelConfig, SegmentationModel};
+use crate::onnx::model::TailLayout;
 use crate::onnx::read::{GraphLayers, ReadError, read_model};
 use crate::run::checkpoint::SavedRun;
 use crate::run::config::{ModelChoice, TrainConfig};
@@ -170,6 +171,8 @@ pub struct BaseModel {
     pub model: SegmentationModel,
     /// The bundle it was read from.
     pub bundle: Option<VerifiedBundle>,
+    /// The layout the bundle's backbone is written in ([`TailLayout::CURRENT`] for a run).
+    pub tail_layout: TailLayout,
 }
 
 fn not_a_base(dir: &Path, reason: &str) -> BaseError {
@@ -211,6 +214,7 @@ impl BaseModel {
                     stats: saved.stats,
                     model: saved.model,
                     bundle: None,
+                    tail_layout: TailLayout::CURRENT,
                 })
             }
             BaseSource::Bundle { dir, config } => Self::from_bundle(dir, config, device),
@@ -275,6 +279,7 @@ impl BaseModel {
                 class_weights: Vec::new(),
             },
             model,
+            tail_layout: backbone.tail_layout(),
             bundle: Some(bundle),
         })
     }
@@ -347,7 +352,7 @@ impl BaseModel {
 
 /// `n` standard normal values from a fixed seed: the input of the parity check, about the
 /// scale of a normalised scan.
-fn probe_input(n: usize) -> Vec<f32> {
+pub(crate) fn probe_input(n: usize) -> Vec<f32> {
     let mut rng = SynthRng::seed_from_u64(PROBE_SEED);
     (0..n).map(|_| normal(&mut rng)).collect()
 }
@@ -358,7 +363,7 @@ fn host_values(t: Tensor<4>, file: &str) -> Result<Vec<f32>, String> {
 }
 
 /// max |a - b| / max |b| (NaN when the lengths differ).
-fn relative_difference(a: &[f32], b: &[f32]) -> f32 {
+pub(crate) fn relative_difference(a: &[f32], b: &[f32]) -> f32 {
     if a.len() != b.len() {
         return f32::NAN;
     }

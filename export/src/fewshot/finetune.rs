@@ -43,6 +43,7 @@ use crate::eval::score::confusion;
 use crate::loss::fewshot::teacher_probabilities;
 use crate::loss::{LossError, class_weights};
 use crate::model::{Backbone, ModelError, SegmentationModel};
+use crate::onnx::model::TailLayout;
 use crate::run::device::{inference_device, training_device};
 use crate::run::dir::{CheckpointError, RunDir, write_toml};
 use crate::run::prepare::{knn_refiner, prepare, present_frames};
@@ -103,6 +104,10 @@ pub struct FewShotRecord {
     /// Cross-entropy weight per output channel, from the shot scans (0 for base channels,
     /// which no few-shot point targets).
     pub class_weights: Vec<f32>,
+    /// For a bundle base, the layout its backbone was written in: the adapted run's bundles
+    /// are written in it, so that a head adapted on a frozen backbone names the served one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backbone_layout: Option<TailLayout>,
 }
 
 /// The scans an adaptation learns from.
@@ -315,6 +320,7 @@ fn write_run_files(
             base_run: job.base.path().to_path_buf(),
             config: job.config.clone(),
             class_weights: class_weights.to_vec(),
+            backbone_layout: base.bundle.as_ref().map(|_| base.tail_layout),
         },
     )
 }

@@ -1,16 +1,18 @@
 //! The trained SalsaNext-family model written as the bundle's two ONNX graphs:
 //! `backbone` (`input [1, 5, H, W]` -> `features [1, C, H, W]`) and `head`
 //! (`features` -> `logits [1, K, H, W]`), the heads' 1x1 convolutions merged into one.
-//! Dropout is an identity at inference and is not written.
+//! Dropout is an identity at inference and is not written. The full-resolution tail is written
+//! in one of two [`TailLayout`]s that compute the same features.
 
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::AvgPool2d;
 use burn::tensor::Tensor;
+use serde::{Deserialize, Serialize};
 use tract_onnx::pb;
 
 use crate::model::blocks::{ConvUnit, ResBlock, ResContextBlock, UpBlock};
-use crate::model::{BN_EPSILON, Backbone, Head, LEAKY_RELU_SLOPE, SegmentationModel};
+use crate::model::{BN_EPSILON, Backbone, Head, LEAKY_RELU_SLOPE, Tail};
 
 use super::graph::{ConvSpec, DepthToSpaceMode, GraphBuilder, Value, Weights};
 
@@ -100,7 +102,17 @@ fn unit(
     x: &Value,
 ) -> Result<Value, OnnxExportError> {
     let y = conv(g, label, &u.conv, x)?;
-    let y = g.leaky_relu(label, &y, LEAKY_RELU_SLOPE as f32);
+    activate(g, label, u, &y)
+}
+
+/// `u`'s activation and BatchNorm (when it has one) over its convolution's output `y`.
+fn activate(
+    g: &mut GraphBuilder,
+    label: &str,
+    u: &ConvUnit,
+    y: &Value,
+) -> Result<Value, OnnxExportError> {
+    let y = g.leaky_relu(label, y, LEAKY_RELU_SLOPE as f32);
     match &u.bn {
         None => Ok(y),
         Some(bn) => {
@@ -191,11 +203,112 @@ fn up_block(
     unit(g, &format!("{label}.fuse"), &b.fuse, &cat)
 }
 
-/// The backbone as an ONNX model for a fixed `height` x `width` input.
+/// How the backbone's full-resolution tail is written. Both compute the same features; a
+/// bundle's backbone is named by the sha256 of its file, so a head adapted on a served
+/// bundle is exported with the layout that bundle was written in, to name the same backbone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TailLayout {
+    /// One 1x1 convolution over the concatenation of the upsampled features and the input
+    /// (how bundles up to the default bundle's version 6 were written).
+    Joined,
+    /// The convolution split by input channel, the features' part before the upsampling
+    /// ([`tail_unit`]): what new bundles are written with.
+    Split,
+}
+
+impl TailLayout {
+    /// The layout new bundles are written with.
+    pub const CURRENT: Self = Self::Split;
+}
+
+/// The tail's fusion unit, whose convolution [`tail_unit`] splits in two.
+pub(crate) const TAIL_LAYER: &str = "tail.fuse";
+/// The layer of the tail's 1x1 convolution over the upsampled decoder features.
+pub(crate) const TAIL_FEATURES: &str = "tail.fuse.features";
+/// The layer of the tail's 1x1 convolution over the network's input.
+pub(crate) const TAIL_INPUT: &str = "tail.fuse.input";
+
+/// The tail: `unit(concat(upsample(x), input))` over the `inputs` input channels, written as `unit`'s BatchNorm and activation
+/// over `upsample(W_x * x + b) + W_i * input`, where `W = [W_x | W_i]` splits the 1x1
+/// convolution's weight by input channel. The two are equal (a 1x1 convolution is linear and
+/// per pixel, and nearest upsampling repeats pixels), but the split form convolves the
+/// decoder's features at the low resolution, upsamples fewer channels and never builds the
+/// full-resolution concatenation: on tract this is the cheaper graph (issue 22's profile).
+fn tail_unit(
+    g: &mut GraphBuilder,
+    tail: &Tail,
+    x: &Value,
+    input: &Value,
+    inputs: usize,
+) -> Result<Value, OnnxExportError> {
+    let label = TAIL_LAYER;
+    let c = &tail.fuse.conv;
+    let w = weights(label, c.weight.val())?;
+    let [out, channels, kh, kw] = w.shape[..] else {
+        return Err(OnnxExportError::Unsupported {
+            layer: label.to_string(),
+            reason: format!("weight of shape {:?}, expected 4 dimensions", w.shape),
+        });
+    };
+    if kh != 1 || kw != 1 || c.groups != 1 || channels <= inputs {
+        return Err(OnnxExportError::Unsupported {
+            layer: label.to_string(),
+            reason: format!(
+                "a {kh}x{kw} convolution in {} groups over {channels} channels; the tail is a \
+                 1x1 convolution over the features and the {inputs} input channels",
+                c.groups
+            ),
+        });
+    }
+    let features = channels - inputs;
+    let (mut w_features, mut w_input) = (Vec::new(), Vec::new());
+    for row in w.data.chunks_exact(channels) {
+        w_features.extend_from_slice(&row[..features]);
+        w_input.extend_from_slice(&row[features..]);
+    }
+    let bias = c
+        .bias
+        .as_ref()
+        .map(|b| weights(label, b.val()))
+        .transpose()?;
+    let pointwise = ConvSpec {
+        stride: [1, 1],
+        pads: [0; 4],
+        dilation: [1, 1],
+    };
+    let low = g.conv(
+        TAIL_FEATURES,
+        x,
+        &Weights {
+            data: w_features,
+            shape: vec![out, features, 1, 1],
+        },
+        bias.as_ref(),
+        pointwise,
+    );
+    let up = g.resize_nearest("tail", &low, [1, 1, tail.factor[0], tail.factor[1]]);
+    let direct = g.conv(
+        TAIL_INPUT,
+        input,
+        &Weights {
+            data: w_input,
+            shape: vec![out, inputs, 1, 1],
+        },
+        None,
+        pointwise,
+    );
+    let y = g.add("tail", &up, &direct);
+    activate(g, label, &tail.fuse, &y)
+}
+
+/// The backbone as an ONNX model for a fixed `height` x `width` input, its tail written in
+/// `layout`.
 pub fn backbone_graph(
     backbone: &Backbone,
     height: usize,
     width: usize,
+    layout: TailLayout,
 ) -> Result<pb::ModelProto, OnnxExportError> {
     let mut g = GraphBuilder::new("lidarseg-backbone");
     let input = g.input(INPUT, &[1, backbone.in_channels, height, width]);
@@ -215,9 +328,14 @@ pub fn backbone_graph(
         x = up_block(&mut g, &format!("decoder{i}"), b, &x, &skip)?;
     }
     if let Some(tail) = &backbone.tail {
-        let up = g.resize_nearest("tail", &x, [1, 1, tail.factor[0], tail.factor[1]]);
-        let cat = g.concat("tail", &[&up, &input], 1);
-        x = unit(&mut g, "tail.fuse", &tail.fuse, &cat)?;
+        x = match layout {
+            TailLayout::Joined => {
+                let up = g.resize_nearest("tail", &x, [1, 1, tail.factor[0], tail.factor[1]]);
+                let cat = g.concat("tail", &[&up, &input], 1);
+                unit(&mut g, TAIL_LAYER, &tail.fuse, &cat)?
+            }
+            TailLayout::Split => tail_unit(&mut g, tail, &x, &input, backbone.in_channels)?,
+        };
     }
     g.output(&x, FEATURES, &[1, backbone.out_channels, height, width]);
     Ok(g.finish("lidarseg-export"))
@@ -267,16 +385,4 @@ pub fn head_graph(
     let logits = g.conv("head", &x, &weight, Some(&bias), spec);
     g.output(&logits, LOGITS, &[1, k, height, width]);
     Ok(g.finish("lidarseg-export"))
-}
-
-/// Both graphs of `model` for a fixed `height` x `width` input.
-pub fn model_graphs(
-    model: &SegmentationModel,
-    height: usize,
-    width: usize,
-) -> Result<(pb::ModelProto, pb::ModelProto), OnnxExportError> {
-    Ok((
-        backbone_graph(&model.backbone, height, width)?,
-        head_graph(&model.heads, height, width)?,
-    ))
 }

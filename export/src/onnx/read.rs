@@ -23,6 +23,7 @@ use crate::model::blocks::ConvUnit;
 use crate::model::{BN_EPSILON, Backbone, Head, ModelConfig, SegmentationModel};
 
 use super::graph::Weights;
+use super::model::{TAIL_FEATURES, TAIL_INPUT, TAIL_LAYER, TailLayout};
 
 /// The name of the head's one convolution in `head.onnx`.
 const HEAD_LAYER: &str = "head";
@@ -79,6 +80,7 @@ struct Layer {
 pub struct GraphLayers {
     file: String,
     layers: BTreeMap<String, Layer>,
+    tail_layout: TailLayout,
 }
 
 fn float_tensor(t: &pb::TensorProto) -> Result<Weights, String> {
@@ -166,10 +168,18 @@ impl GraphLayers {
             }
             *slot = tensors;
         }
+        let tail_layout = merge_split_tail(file, &mut layers)?;
         Ok(Self {
             file: file.to_string(),
             layers,
+            tail_layout,
         })
+    }
+
+    /// The layout the graph's tail was written in (`Joined` for a graph without a tail), to
+    /// write the model again as the same bytes.
+    pub fn tail_layout(&self) -> TailLayout {
+        self.tail_layout
     }
 
     fn layer(&self, label: &str) -> Result<&Layer, ReadError> {
@@ -210,6 +220,62 @@ impl GraphLayers {
     }
 }
 
+/// Joins the tail's two convolutions (over the features, with the bias, and over the input;
+/// see [`super::model`]) back into the one `tail.fuse` convolution over both that the network
+/// has, their weights side by side along the input channels. A graph written before the split
+/// already has `tail.fuse`'s convolution and is left as it is. Returns the layout found.
+fn merge_split_tail(
+    file: &str,
+    layers: &mut BTreeMap<String, Layer>,
+) -> Result<TailLayout, ReadError> {
+    let error = |reason: String| ReadError::Tensor {
+        file: file.to_string(),
+        layer: TAIL_LAYER.to_string(),
+        reason,
+    };
+    let (features, input) = match (layers.remove(TAIL_FEATURES), layers.remove(TAIL_INPUT)) {
+        (None, None) => return Ok(TailLayout::Joined),
+        (Some(f), Some(i)) => (f, i),
+        (Some(_), None) => return Err(error(format!("`{TAIL_FEATURES}` without `{TAIL_INPUT}`"))),
+        (None, Some(_)) => return Err(error(format!("`{TAIL_INPUT}` without `{TAIL_FEATURES}`"))),
+    };
+    let tail = layers.entry(TAIL_LAYER.to_string()).or_default();
+    if !tail.conv.is_empty() || !features.batch_norm.is_empty() || !input.batch_norm.is_empty() {
+        return Err(error(
+            "a convolution or BatchNorm besides the split ones".to_string(),
+        ));
+    }
+    let ([w_features, bias @ ..], [w_input]) = (&features.conv[..], &input.conv[..]) else {
+        return Err(error(
+            "the split convolutions are not a weight and bias, and a weight".to_string(),
+        ));
+    };
+    let ([out, f, 1, 1], [out_i, i, 1, 1]) = (&w_features.shape[..], &w_input.shape[..]) else {
+        return Err(error(format!(
+            "split weights of shapes {:?} and {:?}, expected two 1x1 convolutions",
+            w_features.shape, w_input.shape
+        )));
+    };
+    if out != out_i {
+        return Err(error(format!("split weights of {out} and {out_i} outputs")));
+    }
+    let mut data = Vec::with_capacity(out * (f + i));
+    for (a, b) in w_features
+        .data
+        .chunks_exact(*f)
+        .zip(w_input.data.chunks_exact(*i))
+    {
+        data.extend_from_slice(a);
+        data.extend_from_slice(b);
+    }
+    tail.conv.push(Weights {
+        data,
+        shape: vec![*out, f + i, 1, 1],
+    });
+    tail.conv.extend(bias.iter().cloned());
+    Ok(TailLayout::Split)
+}
+
 fn check_epsilon(node: &pb::NodeProto) -> Result<(), String> {
     let epsilon = node
         .attribute
@@ -236,8 +302,8 @@ pub fn infer_config(backbone: &GraphLayers, dropout: f64) -> Result<ModelConfig,
         .map(|i| width(&format!("decoder{i}.fuse")))
         .collect::<Result<Vec<_>, _>>()?;
     let stem_stride = [stem[2], stem[3]];
-    let tail_width = if backbone.layers.contains_key("tail.fuse") {
-        width("tail.fuse")?
+    let tail_width = if backbone.layers.contains_key(TAIL_LAYER) {
+        width(TAIL_LAYER)?
     } else {
         decoder_widths.last().copied().unwrap_or(stem[0])
     };
@@ -292,7 +358,7 @@ fn units_mut(backbone: &mut Backbone) -> Vec<(String, &mut ConvUnit)> {
         }
     }
     if let Some(tail) = &mut backbone.tail {
-        units.push(("tail.fuse".to_string(), &mut tail.fuse));
+        units.push((TAIL_LAYER.to_string(), &mut tail.fuse));
     }
     units
 }

@@ -145,7 +145,7 @@ mod parity {
 
     use crate::model::{Head, ModelConfig, SegmentationModel};
     use crate::onnx::graph::encode;
-    use crate::onnx::model::{backbone_graph, head_graph};
+    use crate::onnx::model::{TailLayout, backbone_graph, head_graph};
 
     pub(super) fn tiny() -> ModelConfig {
         ModelConfig {
@@ -172,14 +172,14 @@ mod parity {
         model.valid()
     }
 
-    fn check(heads: &[usize]) {
+    fn check(heads: &[usize], layout: TailLayout) {
         let model = trained_like(&tiny(), heads);
         let d = Device::flex();
         let x = Tensor::<4>::random([1, 5, 16, 64], Distribution::Normal(0.0, 1.5), &d);
         let want_features: Vec<f32> = model.backbone_forward(x.clone()).try_into_vec_as().unwrap();
         let want_logits: Vec<f32> = model.forward(x.clone()).try_into_vec_as().unwrap();
         let host: Vec<f32> = x.try_into_vec_as().unwrap();
-        let backbone = encode(&backbone_graph(&model.backbone, 16, 64).unwrap());
+        let backbone = encode(&backbone_graph(&model.backbone, 16, 64, layout).unwrap());
         let head = encode(&head_graph(&model.heads, 16, 64).unwrap());
         let features = super::run_tract(&backbone, &(host, [1, 5, 16, 64]));
         let logits = super::run_tract(&head, &features);
@@ -196,46 +196,60 @@ mod parity {
         let (df, rf) = rel(&got_f, &want_features);
         let (dl, rl) = rel(&got_l, &want_logits);
         println!(
-            "heads {heads:?}: features max |diff| {df:.3e} (rel {rf:.2e}), logits max |diff| {dl:.3e} (rel {rl:.2e})"
+            "heads {heads:?}, {layout:?} tail: features max |diff| {df:.3e} (rel {rf:.2e}), logits max |diff| {dl:.3e} (rel {rl:.2e})"
         );
         assert!(rf < 1e-4 && rl < 1e-4, "features rel {rf}, logits rel {rl}");
     }
 
     #[test]
     fn tract_runs_the_exported_base_model_as_burn_does() {
-        check(&[16]);
+        check(&[16], TailLayout::Split);
+        check(&[16], TailLayout::Joined);
     }
 
     #[test]
     fn tract_runs_the_exported_adapted_model_as_burn_does() {
-        check(&[16, 4]);
+        check(&[16, 4], TailLayout::Split);
     }
 }
 
 mod read_back {
     use burn::tensor::{Device, Distribution, Tensor};
 
+    use prost::Message;
+
     use super::parity::{tiny, trained_like};
     use crate::onnx::graph::encode;
-    use crate::onnx::model::{backbone_graph, head_graph};
+    use crate::onnx::model::{TAIL_INPUT, TAIL_LAYER, TailLayout, backbone_graph, head_graph};
     use crate::onnx::read::{GraphLayers, ReadError, read_model};
 
-    fn graphs(heads: &[usize]) -> (crate::model::SegmentationModel, Vec<u8>, Vec<u8>) {
+    fn graphs(
+        heads: &[usize],
+        layout: TailLayout,
+    ) -> (crate::model::SegmentationModel, Vec<u8>, Vec<u8>) {
         let model = trained_like(&tiny(), heads);
-        let backbone = encode(&backbone_graph(&model.backbone, 16, 64).unwrap());
+        let backbone = encode(&backbone_graph(&model.backbone, 16, 64, layout).unwrap());
         let head = encode(&head_graph(&model.heads, 16, 64).unwrap());
         (model, backbone, head)
     }
 
-    /// A model read back from its graphs has its config and computes exactly what it computed,
-    /// and writes the same bytes again (so a head trained on it names the same backbone).
+    /// A model read back from its graphs, in either tail layout, has its config and computes
+    /// exactly what it computed, and writes the same bytes again in the layout it was read in
+    /// (so a head trained on it names the same backbone).
     #[test]
     fn a_written_model_reads_back_exactly() {
-        for heads in [vec![16], vec![16, 4]] {
-            let (model, backbone, head) = graphs(&heads);
+        let cases = [
+            (vec![16], TailLayout::Split),
+            (vec![16, 4], TailLayout::Split),
+            (vec![16], TailLayout::Joined),
+        ];
+        for (heads, layout) in cases {
+            let (model, backbone, head) = graphs(&heads, layout);
             let d = Device::flex();
+            let layers = GraphLayers::decode("backbone.onnx", &backbone).unwrap();
+            assert_eq!(layers.tail_layout(), layout);
             let (read, config) = read_model(
-                &GraphLayers::decode("backbone.onnx", &backbone).unwrap(),
+                &layers,
                 &GraphLayers::decode("head.onnx", &head).unwrap(),
                 &heads,
                 tiny().dropout,
@@ -248,9 +262,9 @@ mod read_back {
                 .abs()
                 .max()
                 .into_scalar();
-            assert_eq!(diff, 0.0, "heads {heads:?}");
+            assert_eq!(diff, 0.0, "heads {heads:?}, {layout:?}");
             assert_eq!(
-                encode(&backbone_graph(&read.backbone, 16, 64).unwrap()),
+                encode(&backbone_graph(&read.backbone, 16, 64, layout).unwrap()),
                 backbone
             );
             assert_eq!(encode(&head_graph(&read.heads, 16, 64).unwrap()), head);
@@ -266,7 +280,7 @@ mod read_back {
 
     #[test]
     fn graphs_that_are_not_the_network_are_refused_naming_the_layer() {
-        let (_, backbone, head) = graphs(&[16]);
+        let (_, backbone, head) = graphs(&[16], TailLayout::CURRENT);
         let d = Device::flex();
         let backbone_layers = GraphLayers::decode("backbone.onnx", &backbone).unwrap();
         let head_layers = GraphLayers::decode("head.onnx", &head).unwrap();
@@ -301,5 +315,16 @@ mod read_back {
             &backbone[..backbone.len() / 2],
         ));
         assert!(matches!(err, ReadError::Decode { .. }), "{err}");
+
+        // A split tail with its input half taken out.
+        let mut model = tract_onnx::pb::ModelProto::decode(&backbone[..]).unwrap();
+        let graph = model.graph.as_mut().unwrap();
+        graph.node.retain(|n| !n.name.starts_with(TAIL_INPUT));
+        let err = refused(GraphLayers::decode("backbone.onnx", &encode(&model)));
+        assert!(
+            matches!(err, ReadError::Tensor { ref layer, .. } if layer == TAIL_LAYER),
+            "{err}"
+        );
+        assert!(err.to_string().contains(TAIL_INPUT), "{err}");
     }
 }

@@ -213,6 +213,20 @@ impl Network {
     }
 }
 
+/// The time per operator kind of one run of `backbone` then `head` on `input` (the backbone
+/// runs once more first, for the head's input), largest first: where a bundle's latency goes.
+pub fn profile_pair(
+    backbone: &mut Network,
+    head: &mut Network,
+    input: TValue,
+) -> Result<Vec<OpTime>, NetworkError> {
+    let features = backbone.run(input.clone())?;
+    let mut ops = backbone.profile(input)?;
+    ops.extend(head.profile(features)?);
+    ops.sort_by_key(|o| std::cmp::Reverse(o.time));
+    Ok(ops)
+}
+
 /// Time spent in one operator kind during [`Network::profile`].
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct OpTime {
@@ -222,4 +236,17 @@ pub struct OpTime {
     pub time: Duration,
     /// How many nodes of this kind ran.
     pub nodes: usize,
+}
+
+impl std::fmt::Display for OpTime {
+    /// `OptMatMul x61 31.9`: the operator, its node count and its milliseconds.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} x{} {:.1}",
+            self.op,
+            self.nodes,
+            self.time.as_secs_f64() * 1e3
+        )
+    }
 }

@@ -9,3 +9,4 @@ mod predictions;
 mod segmenter;
 mod synth_dataset;
 mod train_base;
+mod upgrade;
