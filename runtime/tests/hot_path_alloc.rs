@@ -55,14 +55,21 @@ fn scan(n: usize) -> Vec<Point> {
         .collect()
 }
 
+/// On one network thread and on two (the served default, `configs/runtime.toml`).
 #[test]
 fn a_hundred_scans_allocate_only_inside_tract() {
+    for threads in [1, 2] {
+        hundred_scans(threads);
+    }
+}
+
+fn hundred_scans(threads: usize) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let bundle = root.join("configs/bundles/synth-base");
     let classes = DatasetClasses::load(&root.join("configs/semantic-kitti.toml")).unwrap();
     let knn = KnnRefiner::new(KnnConfig::default()).unwrap();
     let mut segmenter = Segmenter::new(
-        open_full(&bundle, 1).unwrap(),
+        open_full(&bundle, threads).unwrap(),
         Some(knn),
         classes.ignore_id(),
         true,
@@ -82,7 +89,7 @@ fn a_hundred_scans_allocate_only_inside_tract() {
     let in_process = allocations() - before;
 
     // The same two networks alone, on an input tensor made beforehand.
-    let mut networks = open_full(&bundle, 1).unwrap();
+    let mut networks = open_full(&bundle, threads).unwrap();
     let image = networks.manifest.sensor.image;
     let input: Arc<Tensor> =
         Arc::new(Tensor::zero::<f32>(&[1, 5, image.height, image.width]).unwrap());
@@ -103,8 +110,11 @@ fn a_hundred_scans_allocate_only_inside_tract() {
     }
     let in_tract = allocations() - before;
     println!(
-        "{runs} scans: {in_process} allocations through the segmenter, {in_tract} in tract's runs alone ({} per run)",
+        "{threads} network thread(s), {runs} scans: {in_process} allocations through the segmenter, {in_tract} in tract's runs alone ({} per run)",
         in_tract / runs
     );
-    assert_eq!(in_process, in_tract, "our code allocated on the hot path");
+    assert_eq!(
+        in_process, in_tract,
+        "our code allocated on the hot path ({threads} network threads)"
+    );
 }
