@@ -79,6 +79,7 @@ pub fn tiny_meta(id: &str, table: ClassTable) -> BundleMeta {
             seed: 7,
             run: "tests".to_string(),
             metrics: Default::default(),
+            shot_labels: None,
         },
         layout: TailLayout::CURRENT,
     }

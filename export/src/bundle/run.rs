@@ -113,6 +113,7 @@ pub fn export_run(
             seed: fewshot.as_ref().map_or(saved.config.seed, |f| f.seed),
             run: format!("{} (epoch {})", run.display(), saved.state.epochs_done),
             metrics: run_metrics(&saved.dir.path("eval.json"))?,
+            shot_labels: fewshot.as_ref().map(|f| f.config.shot_labels),
         },
         layout: fewshot
             .as_ref()

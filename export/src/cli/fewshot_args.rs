@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use lidarseg_export::fewshot::base::BaseSource;
 use lidarseg_export::fewshot::config::FewShotConfig;
+use lidarseg_runtime::bundle::manifest::ShotLabels;
 
 /// The model to adapt and the few-shot schedule.
 #[derive(Debug, clap::Args)]
@@ -22,6 +23,10 @@ pub struct AdaptArgs {
     /// Run exactly this many steps (the config's `steps` and `passes` give way).
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Learn from only the shot scans' novel labels (`novel`, every other point background)
+    /// or from all of them (`all`); overrides the config's `shot_labels`.
+    #[arg(long, value_parser = ["novel", "all"])]
+    pub shot_labels: Option<String>,
 }
 
 impl AdaptArgs {
@@ -30,9 +35,15 @@ impl AdaptArgs {
         BaseSource::detect(&self.base, &self.base_config)
     }
 
-    /// The schedule, with `--steps` applied.
+    /// The schedule, with `--steps` and `--shot-labels` applied.
     pub fn schedule(&self) -> anyhow::Result<FewShotConfig> {
         let mut config = FewShotConfig::load(&self.config)?;
+        match self.shot_labels.as_deref() {
+            Some("all") => config.shot_labels = ShotLabels::All,
+            Some("novel") => config.shot_labels = ShotLabels::Novel,
+            Some(other) => anyhow::bail!("--shot-labels {other}: expected `novel` or `all`"),
+            None => {}
+        }
         if let Some(steps) = self.steps {
             anyhow::ensure!(steps > 0, "--steps must be at least 1");
             config.optim.steps = steps;

@@ -6,6 +6,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use lidarseg_runtime::bundle::manifest::ShotLabels;
 use lidarseg_runtime::config::{ConfigError, InvalidValue, read_toml};
 
 use crate::dataset::augment::AugmentConfig;
@@ -23,8 +24,12 @@ pub struct FewShotConfig {
     /// Width of the random horizontal training crop (columns).
     pub crop_width: usize,
     /// Exponent of the cross-entropy class weights `(1 / (f + 0.001))^p`, with `f` the
-    /// frequencies of background and novel points in the shot scans (Eq. 9's `alpha_k`).
+    /// frequencies of the target classes in the shot scans (Eq. 9's `alpha_k`).
     pub class_weight_power: f64,
+    /// Which labels of the shot scans the run learns from: only the novel classes (every
+    /// other point background) or all. Runs written before this key existed read as `novel`.
+    #[serde(default)]
+    pub shot_labels: ShotLabels,
     /// Optimiser and schedule.
     pub optim: FewShotOptim,
     /// Augmentations of the shot scans.

@@ -23,6 +23,7 @@ use burn::optim::ModuleOptimizer;
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
+use lidarseg_runtime::bundle::manifest::ShotLabels;
 use lidarseg_runtime::classes::table::{ChannelRole, ClassTable, TargetPolicy};
 use lidarseg_runtime::classes::{DatasetClasses, SplitName};
 use lidarseg_runtime::scan::dataset::Frame;
@@ -152,16 +153,26 @@ pub struct FineTuneSummary {
     pub parity: Option<Parity>,
 }
 
-/// Cross-entropy weights per channel of `table` from the few-shot targets of `frames`:
-/// background and novel channels by their frequency, base channels 0.
+/// How the shot scans' labels become target channels.
+fn shot_policy(labels: ShotLabels) -> TargetPolicy {
+    match labels {
+        ShotLabels::Novel => TargetPolicy::NovelForeground,
+        ShotLabels::All => TargetPolicy::AllClasses,
+    }
+}
+
+/// Cross-entropy weights per channel of `table` from the few-shot targets of `frames` under
+/// `shot_labels`: every target channel by its frequency; base channels 0 where their points
+/// are background (`novel`).
 fn shot_class_weights(
     frames: &[Frame],
     classes: &DatasetClasses,
     table: &ClassTable,
+    shot_labels: ShotLabels,
     power: f64,
 ) -> Result<Vec<f32>, FineTuneError> {
     let map = classes.label_map();
-    let targets = table.target_map(classes, TargetPolicy::NovelForeground);
+    let targets = table.target_map(classes, shot_policy(shot_labels));
     let mut counts = vec![0f64; table.len()];
     let mut reader = ScanReader::new();
     let mut labels = Vec::new();
@@ -182,8 +193,11 @@ fn shot_class_weights(
             }
         }
     }
-    let base = table.channels_with(ChannelRole::Base);
-    Ok(class_weights(&counts, &base, power)?)
+    let untargeted = match shot_labels {
+        ShotLabels::Novel => table.channels_with(ChannelRole::Base),
+        ShotLabels::All => Vec::new(),
+    };
+    Ok(class_weights(&counts, &untargeted, power)?)
 }
 
 /// Runs one adaptation (see the module docs), reporting to `observer`.
@@ -221,8 +235,13 @@ pub fn finetune(
 
     let table = ClassTable::with_novel(classes);
     let old = table.len() - table.channels_with(ChannelRole::Novel).len();
-    let class_weights =
-        shot_class_weights(&frames, classes, &table, job.config.class_weight_power)?;
+    let class_weights = shot_class_weights(
+        &frames,
+        classes,
+        &table,
+        job.config.shot_labels,
+        job.config.class_weight_power,
+    )?;
     write_run_files(&run, job, &base, &table, &shots, &class_weights)?;
     let weights = Tensor::<1>::from_floats(class_weights.as_slice(), &training_device());
     let model_error = |source| FineTuneError::Model {
@@ -235,7 +254,7 @@ pub fn finetune(
     let source = prepared.source(
         base.stats.normalization,
         &table,
-        TargetPolicy::NovelForeground,
+        shot_policy(job.config.shot_labels),
     );
     let loader = job.config.loader.shuffled(
         job.config.optim.batch_size,

@@ -50,12 +50,13 @@ pub struct Method {
     pub freeze_base_head: bool,
 }
 
-/// What trains: all, the heads, or the novel head only.
+/// What trains: all, the heads, the novel head only, or the backbone and the novel head.
 #[derive(Clone, Copy)]
 enum Trains {
     All,
     Heads,
     NovelHead,
+    BackboneAndNovelHead,
 }
 
 const fn method(
@@ -70,8 +71,8 @@ const fn method(
         ce,
         kd,
         lovasz,
-        freeze_backbone: !matches!(trains, Trains::All),
-        freeze_base_head: matches!(trains, Trains::NovelHead),
+        freeze_backbone: matches!(trains, Trains::Heads | Trains::NovelHead),
+        freeze_base_head: matches!(trains, Trains::NovelHead | Trains::BackboneAndNovelHead),
     }
 }
 
@@ -79,14 +80,17 @@ use CrossEntropy::{Plain as Ce, Unbiased as Uce};
 use Distillation::{Plain as Kd, Unbiased as Ukd};
 
 /// Every method, Table I's first, then Table III's loss combinations (without Lovasz, so only
-/// the cross-entropy and the distillation vary).
+/// the cross-entropy and the distillation vary). GFSS-dyn is GFSS with the backbone made
+/// trainable (its base classifier stays frozen). The ablation rows train what the paper's do
+/// where it reports them: its plain-CE row is its GFSS row (the novel head only) and its
+/// CE + KD row its LwF row (everything); the rows it introduces train everything, as `ours`.
 pub const METHODS: [Method; 11] = [
     method("ours", Uce, Some(Ukd), true, Trains::All),
     method("ours-head", Uce, Some(Ukd), true, Trains::Heads),
     method("lwf", Ce, Some(Kd), false, Trains::All),
     method("gfss", Ce, None, false, Trains::NovelHead),
-    method("gfss-dyn", Ce, None, false, Trains::All),
-    method("ce", Ce, None, false, Trains::All),
+    method("gfss-dyn", Ce, None, false, Trains::BackboneAndNovelHead),
+    method("ce", Ce, None, false, Trains::NovelHead),
     method("ce+kd", Ce, Some(Kd), false, Trains::All),
     method("ce+ukd", Ce, Some(Ukd), false, Trains::All),
     method("uce+kd", Uce, Some(Kd), false, Trains::All),
@@ -107,6 +111,16 @@ impl Method {
             .find(|m| m.name == name)
             .copied()
             .ok_or_else(|| UnknownMethod(name.to_string()))
+    }
+
+    /// What the method trains, in words (the tables' configuration column).
+    pub fn trains(&self) -> &'static str {
+        match (self.freeze_backbone, self.freeze_base_head) {
+            (false, false) => "all",
+            (true, false) => "heads",
+            (true, true) => "novel head",
+            (false, true) => "backbone + novel head",
+        }
     }
 
     /// Whether the method needs the frozen base model's outputs.
@@ -168,6 +182,14 @@ mod tests {
         assert!(gfss.freeze_backbone && gfss.freeze_base_head);
         let head = Method::named("ours-head").unwrap();
         assert!(head.freeze_backbone && !head.freeze_base_head);
+        let dynamic = Method::named("gfss-dyn").unwrap();
+        assert!(!dynamic.freeze_backbone && dynamic.freeze_base_head);
+        assert_eq!(dynamic.trains(), "backbone + novel head");
+        assert_eq!(Method::named("ce").unwrap().trains(), gfss.trains());
+        assert_eq!(
+            Method::named("ce+kd").unwrap().trains(),
+            Method::named("lwf").unwrap().trains()
+        );
         assert!(!Method::named("gfss").unwrap().needs_teacher());
     }
 }

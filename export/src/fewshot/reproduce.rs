@@ -4,19 +4,22 @@
 //!
 //! Each cell is a few-shot run under `DIR/cells/<method>-<shots>`; a cell whose `eval.json`
 //! exists is finished and read back, not rerun, so an interrupted grid resumes where it
-//! stopped (an unfinished cell is started over).
+//! stopped (an unfinished cell is started over); a finished cell of the other shot-label
+//! setting is refused rather than read into this grid's tables.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+use lidarseg_runtime::bundle::manifest::ShotLabels;
 
 use super::base::BaseSource;
 use super::config::FewShotConfig;
-use super::finetune::{FineTune, FineTuneError, Shots, finetune};
+use super::finetune::{FewShotRecord, FineTune, FineTuneError, Shots, finetune};
 use super::method::Method;
 use crate::eval::metrics::Scores;
 use crate::report::cells::Cell;
 use crate::report::write_tables;
-use crate::run::dir::{CheckpointError, file_error};
+use crate::run::dir::{CheckpointError, file_error, read_toml};
 use crate::train::steps::TrainObserver;
 
 /// The grid to run.
@@ -50,6 +53,20 @@ pub enum ReproduceError {
         shots: usize,
         /// What failed.
         source: Box<FineTuneError>,
+    },
+    /// A finished cell in the output directory was trained with other shot labels than the
+    /// grid's: its scores would be read back into tables of another setting.
+    #[error(
+        "{run} was trained with shot_labels = {found:?}, this grid uses {expected:?}; give the \
+         grid another --out"
+    )]
+    ShotLabels {
+        /// The cell's run directory.
+        run: PathBuf,
+        /// The cell's setting.
+        found: ShotLabels,
+        /// The grid's.
+        expected: ShotLabels,
     },
     /// A file could not be read or written.
     #[error(transparent)]
@@ -97,10 +114,19 @@ fn run_cell(
     };
     let eval = run.join("eval.json");
     if eval.is_file() {
+        let record: FewShotRecord = read_toml(&run.join("fewshot.toml"))?;
+        if record.config.shot_labels != grid.config.shot_labels {
+            return Err(ReproduceError::ShotLabels {
+                run: run.to_path_buf(),
+                found: record.config.shot_labels,
+                expected: grid.config.shot_labels,
+            });
+        }
         let text = std::fs::read_to_string(&eval).map_err(|e| file_error(&eval, e))?;
         let scores: Scores = serde_json::from_str(&text).map_err(|e| file_error(&eval, e))?;
         return Ok(Cell {
             method: method.name.to_string(),
+            trains: method.trains().to_string(),
             shots,
             scores,
             seconds: 0.0,
@@ -123,6 +149,7 @@ fn run_cell(
     let summary = finetune(&job, observer).map_err(cell_error)?;
     Ok(Cell {
         method: method.name.to_string(),
+        trains: method.trains().to_string(),
         shots,
         scores: summary.scores,
         seconds: started.elapsed().as_secs_f64(),

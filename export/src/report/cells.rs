@@ -12,6 +12,8 @@ use crate::eval::metrics::Scores;
 pub struct Cell {
     /// The method.
     pub method: String,
+    /// What the method trains (`all`, `heads`, `novel head`, `backbone + novel head`).
+    pub trains: String,
     /// Scans per novel class.
     pub shots: usize,
     /// Validation scores.

@@ -52,6 +52,7 @@ mod tests {
     fn cell_of(method: &str, shots: usize, base: f64, novel: f64) -> Cell {
         Cell {
             method: method.to_string(),
+            trains: "all".to_string(),
             shots,
             scores: Scores {
                 miou_base: base,
@@ -90,7 +91,7 @@ mod tests {
         assert!(md.contains("| ours | 100 | 40.0 |"), "{md}");
         let (md, csv) = table_three(&cells, &[10, 100]);
         assert!(
-            md.contains("| uce | 41.1 | — |") && !md.contains("ours"),
+            md.contains("| uce | all | 41.1 | — |") && !md.contains("ours"),
             "{md}"
         );
         assert_eq!(csv.lines().count(), 2);

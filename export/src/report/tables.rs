@@ -78,26 +78,31 @@ pub fn table_two(cells: &[Cell]) -> (String, String) {
     (md, csv)
 }
 
-/// Table III (mIoU of the ablation rows present in `cells`) as Markdown and CSV.
+/// Table III (mIoU of the ablation rows present in `cells`, with what each row trains) as
+/// Markdown and CSV.
 pub fn table_three(cells: &[Cell], shots: &[usize]) -> (String, String) {
-    let mut md = String::from("| losses |");
+    let mut md = String::from("| losses | trains |");
     for s in shots {
         let _ = write!(md, " mIoU at {s} shots |");
     }
-    md.push_str("\n|---|");
+    md.push_str("\n|---|---|");
     md.push_str(&"---:|".repeat(shots.len()));
     md.push('\n');
-    let mut csv = String::from("losses,shots,miou\n");
+    let mut csv = String::from("losses,trains,shots,miou\n");
     for m in ABLATION {
-        if !cells.iter().any(|c| c.method == m) {
+        let Some(trains) = cells
+            .iter()
+            .find(|c| c.method == m)
+            .map(|c| c.trains.as_str())
+        else {
             continue;
-        }
-        let _ = write!(md, "| {m} |");
+        };
+        let _ = write!(md, "| {m} | {trains} |");
         for &s in shots {
             match cell(cells, m, s) {
                 Some(c) => {
                     let _ = write!(md, " {:.1} |", c.scores.miou);
-                    let _ = writeln!(csv, "{m},{s},{:.2}", c.scores.miou);
+                    let _ = writeln!(csv, "{m},{trains},{s},{:.2}", c.scores.miou);
                 }
                 None => md.push_str(" — |"),
             }

@@ -113,6 +113,18 @@ pub struct NetworkSpec {
     pub flops: u64,
 }
 
+/// Which labels of the shot scans a few-shot adaptation learned from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ShotLabels {
+    /// Only the novel classes; every other labelled point is background (the paper's text:
+    /// base classes are background in the novel data).
+    #[default]
+    Novel,
+    /// Every class keeps its label, base classes included (the authors' later code).
+    All,
+}
+
 /// How the bundle was made.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -128,4 +140,7 @@ pub struct TrainingInfo {
     /// Validation scores of the run, in percent, by name (`miou_base`, `miou_novel`, `miou`).
     #[serde(default)]
     pub metrics: BTreeMap<String, f64>,
+    /// For an adapted model, the shot scans' labels it learned from (absent for a base model).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shot_labels: Option<ShotLabels>,
 }

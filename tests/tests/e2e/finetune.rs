@@ -12,12 +12,14 @@ use burn::tensor::{Device, Distribution, Tensor};
 use lidarseg_export::bundle::run::{ExportOptions, export_run};
 use lidarseg_export::fewshot::base::{BaseError, BaseModel, BaseSource, PARITY_LIMIT};
 use lidarseg_export::fewshot::config::FewShotConfig;
-use lidarseg_export::fewshot::finetune::{FineTune, FineTuneError, Shots, finetune};
+use lidarseg_export::fewshot::finetune::{FewShotRecord, FineTune, FineTuneError, Shots, finetune};
 use lidarseg_export::fewshot::method::{METHODS, Method};
+use lidarseg_export::fewshot::reproduce::{Grid, ReproduceError, reproduce};
 use lidarseg_export::fewshot::shots::ShotSelection;
+use lidarseg_export::model::SegmentationModel;
 use lidarseg_export::run::checkpoint::SavedRun;
 use lidarseg_export::run::dir::read_toml;
-use lidarseg_runtime::bundle::manifest::{BundleKind, Manifest};
+use lidarseg_runtime::bundle::manifest::{BundleKind, Manifest, ShotLabels};
 use lidarseg_runtime::bundle::verify::verify;
 
 use super::train_base::{Recorder, config_file, tiny_base_run, tiny_dataset};
@@ -43,6 +45,42 @@ fn export(run: &Path, out: &Path, kind: BundleKind) -> Manifest {
         sensor: None,
     };
     export_run(run, out, &options).unwrap()
+}
+
+/// The largest change of the base classes' weights and biases (channels 1..) of `tuned`'s
+/// base head from `base`'s.
+fn base_head_moved(tuned: &SegmentationModel, base: &SegmentationModel) -> f32 {
+    let (t, b) = (&tuned.heads[0].conv, &base.heads[0].conv);
+    let k = b.weight.dims()[0] - 1;
+    let weights: f32 = (t.weight.val().narrow(0, 1, k) - b.weight.val().narrow(0, 1, k))
+        .abs()
+        .max()
+        .into_scalar();
+    let bias = |c: &burn::nn::conv::Conv2d| c.bias.as_ref().map(|b| b.val().narrow(0, 1, k));
+    let biases = match (bias(t), bias(b)) {
+        (Some(t), Some(b)) => (t - b).abs().max().into_scalar::<f32>(),
+        _ => 0.0,
+    };
+    weights.max(biases)
+}
+
+/// The adaptation of `source` by `method` from one drawn shot per class (seed 3) into `out`.
+fn one_shot<'a>(
+    source: &'a BaseSource,
+    data: &'a Path,
+    out: &'a Path,
+    method: Method,
+    schedule: &'a FewShotConfig,
+) -> FineTune<'a> {
+    FineTune {
+        base: source,
+        data,
+        out,
+        method,
+        shots: Shots::Drawn(1),
+        seed: 3,
+        config: schedule,
+    }
 }
 
 /// A few steps of the repository's few-shot schedule.
@@ -79,19 +117,10 @@ fn every_method_adapts_the_committed_bundle_and_only_the_frozen_backbones_stay_i
         "{parity:?}"
     );
     let base_features = base.model.backbone_forward(x.clone());
-    let base_logits = base.model.forward(x.clone());
 
     for method in METHODS {
         let out = dir.path().join(method.name);
-        let job = FineTune {
-            base: &source,
-            data: &data,
-            out: &out,
-            method,
-            shots: Shots::Drawn(1),
-            seed: 3,
-            config: &schedule,
-        };
+        let job = one_shot(&source, &data, &out, method, &schedule);
         let summary = finetune(&job, &mut Recorder::default()).unwrap();
         assert_eq!(summary.parity, Some(parity), "{method}");
         assert_eq!(summary.scores.classes.len(), 19, "{method}");
@@ -108,12 +137,9 @@ fn every_method_adapts_the_committed_bundle_and_only_the_frozen_backbones_stay_i
         } else {
             assert!(moved > 0.0, "{method} left the backbone untouched");
         }
-        // Base classes (channels 1..16; the background bias moved by the MiB initialisation).
-        let base_classes = |l: Tensor<4>| l.narrow(1, 1, 15);
-        let moved = max_abs_diff(
-            base_classes(saved.model.forward(x.clone())),
-            base_classes(base_logits.clone()),
-        );
+        // The base head's classes (channels 1..16; MiB's initialisation moves the background
+        // bias), by its weights: a trained backbone moves the base logits either way.
+        let moved = base_head_moved(&saved.model, &base.model);
         if method.freeze_base_head {
             assert_eq!(moved, 0.0, "{method} changed the frozen base head");
         } else {
@@ -125,15 +151,14 @@ fn every_method_adapts_the_committed_bundle_and_only_the_frozen_backbones_stay_i
     }
 
     // A finished run is not redone.
-    let job = FineTune {
-        base: &source,
-        data: &data,
-        out: &dir.path().join("ours"),
-        method: Method::named("ours").unwrap(),
-        shots: Shots::Drawn(1),
-        seed: 3,
-        config: &schedule,
-    };
+    let again = dir.path().join("ours");
+    let job = one_shot(
+        &source,
+        &data,
+        &again,
+        Method::named("ours").unwrap(),
+        &schedule,
+    );
     let err = finetune(&job, &mut Recorder::default()).unwrap_err();
     assert!(matches!(err, FineTuneError::Exists(_)), "{err}");
 
@@ -191,6 +216,106 @@ fn every_method_adapts_the_committed_bundle_and_only_the_frozen_backbones_stay_i
         matches!(err, BaseError::Bundle(_)) && err.to_string().contains("head.onnx"),
         "{err}"
     );
+}
+
+/// With `shot_labels = "all"` the base points of the shot scans keep their classes: the
+/// base channels get cross-entropy weights (0 with `novel`), the plain-CE baselines train on
+/// them, and the setting is recorded in the run and in the exported bundle's manifest.
+#[test]
+fn both_shot_label_settings_train_and_are_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
+    let source = BaseSource::Bundle {
+        dir: tiny_bundle(),
+        config: config_file(dir.path(), &sensor, 1),
+    };
+    let device = Device::flex();
+    let base = BaseModel::open(&source, &device).unwrap();
+    for (labels, name) in [(ShotLabels::Novel, "novel"), (ShotLabels::All, "all")] {
+        let mut schedule = schedule();
+        schedule.shot_labels = labels;
+        for method in ["gfss-dyn", "lwf", "ours"] {
+            let method = Method::named(method).unwrap();
+            let out = dir.path().join(format!("{method}-{name}"));
+            let job = one_shot(&source, &data, &out, method, &schedule);
+            finetune(&job, &mut Recorder::default()).unwrap();
+            let record: FewShotRecord = read_toml(&out.join("fewshot.toml")).unwrap();
+            assert_eq!(record.config.shot_labels, labels, "{method} {name}");
+            let base_weights = &record.class_weights[1..16];
+            match labels {
+                ShotLabels::Novel => assert!(base_weights.iter().all(|&w| w == 0.0)),
+                ShotLabels::All => assert!(
+                    base_weights.iter().any(|&w| w > 0.0),
+                    "{method}: {base_weights:?}"
+                ),
+            }
+            let saved = SavedRun::load(&out, &device).unwrap();
+            let moved = base_head_moved(&saved.model, &base.model);
+            if method.freeze_base_head {
+                assert_eq!(moved, 0.0, "{method} {name} changed the frozen base head");
+            } else {
+                assert!(moved > 0.0, "{method} {name} left the base head untouched");
+            }
+            let manifest = export(
+                &out,
+                &dir.path().join(format!("{method}-{name}-bundle")),
+                BundleKind::Full,
+            );
+            assert_eq!(
+                manifest.training.shot_labels,
+                Some(labels),
+                "{method} {name}"
+            );
+        }
+    }
+}
+
+/// A grid resumes from its finished cells, but not into the other shot-label setting.
+#[test]
+fn a_grid_resumes_only_in_its_own_shot_label_setting() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
+    let source = BaseSource::Bundle {
+        dir: tiny_bundle(),
+        config: config_file(dir.path(), &sensor, 1),
+    };
+    let out = dir.path().join("grid");
+    let novel = schedule();
+    let mut all = schedule();
+    all.shot_labels = ShotLabels::All;
+    let grid = |config| Grid {
+        base: &source,
+        data: &data,
+        out: &out,
+        methods: vec![Method::named("gfss").unwrap()],
+        shots: vec![1],
+        seed: 3,
+        config,
+    };
+    let first = reproduce(&grid(&novel), &mut Recorder::default(), &mut |_| {}).unwrap();
+    assert!(first[0].seconds > 0.0);
+    let again = reproduce(&grid(&novel), &mut Recorder::default(), &mut |_| {}).unwrap();
+    assert_eq!(again[0].seconds, 0.0, "a finished cell is read back");
+    let (a, b) = (&again[0].scores, &first[0].scores);
+    assert_eq!(a.points, b.points);
+    assert!(
+        (a.miou - b.miou).abs() < 1e-9,
+        "{} against {}",
+        a.miou,
+        b.miou
+    );
+    let err = reproduce(&grid(&all), &mut Recorder::default(), &mut |_| {}).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ReproduceError::ShotLabels {
+                found: ShotLabels::Novel,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("gfss-1"), "{err}");
 }
 
 #[test]
