@@ -30,6 +30,12 @@ pub struct FewShotConfig {
     /// other point background) or all. Runs written before this key existed read as `novel`.
     #[serde(default)]
     pub shot_labels: ShotLabels,
+    /// Whether a trained backbone's BatchNorms normalise with each batch's statistics and
+    /// update their running ones (`update`, as in base training), or keep the base model's
+    /// (`keep`): a batch of 2 crops of few-shot scans is a poor estimate of them. Runs written
+    /// before this key existed read as `update`.
+    #[serde(default)]
+    pub batch_norm_statistics: BatchNormStatistics,
     /// Optimiser and schedule.
     pub optim: FewShotOptim,
     /// Augmentations of the shot scans.
@@ -38,6 +44,17 @@ pub struct FewShotConfig {
     pub loader: LoaderSettings,
     /// The final validation.
     pub eval: FewShotEval,
+}
+
+/// What a trained backbone's BatchNorms do with their statistics during adaptation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BatchNormStatistics {
+    /// Normalise with the batch's statistics and move the running ones towards them.
+    #[default]
+    Update,
+    /// Normalise with the base model's running statistics and leave them as they are.
+    Keep,
 }
 
 /// The validation at the end of an adaptation run.

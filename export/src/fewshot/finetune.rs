@@ -30,7 +30,7 @@ use lidarseg_runtime::scan::dataset::Frame;
 use lidarseg_runtime::scan::file::ScanReader;
 
 use super::base::{BaseError, BaseModel, BaseSource, Parity};
-use super::config::FewShotConfig;
+use super::config::{BatchNormStatistics, FewShotConfig};
 use super::init::with_mib_novel_head;
 use super::method::Method;
 use super::shots::{
@@ -248,7 +248,10 @@ pub fn finetune(
         run: job.base.path().to_path_buf(),
         source,
     };
-    let model = with_mib_novel_head(base.model, table.len() - old).map_err(model_error)?;
+    let mut model = with_mib_novel_head(base.model, table.len() - old).map_err(model_error)?;
+    if job.config.batch_norm_statistics == BatchNormStatistics::Keep {
+        model.backbone.keep_batch_norm_statistics();
+    }
     let (model, frozen_backbone) = trainable(model, &teacher, job.method);
     let mut optim = sgd(job.config.optim.momentum, job.config.optim.weight_decay);
     let source = prepared.source(

@@ -69,6 +69,57 @@ pub struct Backbone {
 }
 
 impl Backbone {
+    /// Every convolution unit with the name of its layer (`context0.shortcut`,
+    /// `encoder1.conv_b`, ..., `tail.fuse`), the names the ONNX writer gives them.
+    pub fn units_mut(&mut self) -> Vec<(String, &mut ConvUnit)> {
+        let mut units = Vec::new();
+        for (i, b) in self.context.iter_mut().enumerate() {
+            for (name, unit) in [
+                ("shortcut", &mut b.shortcut),
+                ("conv_a", &mut b.conv_a),
+                ("conv_b", &mut b.conv_b),
+            ] {
+                units.push((format!("context{i}.{name}"), unit));
+            }
+        }
+        for (i, b) in self.encoder.iter_mut().enumerate() {
+            for (name, unit) in [
+                ("shortcut", &mut b.shortcut),
+                ("conv_a", &mut b.conv_a),
+                ("conv_b", &mut b.conv_b),
+                ("conv_c", &mut b.conv_c),
+                ("fuse", &mut b.fuse),
+            ] {
+                units.push((format!("encoder{i}.{name}"), unit));
+            }
+        }
+        for (i, b) in self.decoder.iter_mut().enumerate() {
+            for (name, unit) in [
+                ("conv_a", &mut b.conv_a),
+                ("conv_b", &mut b.conv_b),
+                ("conv_c", &mut b.conv_c),
+                ("fuse", &mut b.fuse),
+            ] {
+                units.push((format!("decoder{i}.{name}"), unit));
+            }
+        }
+        if let Some(tail) = &mut self.tail {
+            units.push(("tail.fuse".to_string(), &mut tail.fuse));
+        }
+        units
+    }
+
+    /// Makes every BatchNorm normalise with its running statistics, and keep them, even where
+    /// the backbone trains (its scale and shift still learn): for fine-tuning on batches too
+    /// small to estimate statistics from.
+    pub fn keep_batch_norm_statistics(&mut self) {
+        for (_, unit) in self.units_mut() {
+            if let Some(bn) = &mut unit.bn {
+                bn.training = bn.training.clone().with_value(false);
+            }
+        }
+    }
+
     /// Builds a freshly initialised backbone after validating `config`.
     pub fn new(config: &ModelConfig, device: &Device) -> Result<Self, ModelConfigError> {
         config.validate()?;

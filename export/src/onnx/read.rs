@@ -19,7 +19,6 @@ use prost::Message;
 use tract_onnx::pb;
 use tract_onnx::pb::tensor_proto::DataType;
 
-use crate::model::blocks::ConvUnit;
 use crate::model::{BN_EPSILON, Backbone, Head, ModelConfig, SegmentationModel};
 
 use super::graph::Weights;
@@ -324,45 +323,6 @@ pub fn infer_config(backbone: &GraphLayers, dropout: f64) -> Result<ModelConfig,
     Ok(config)
 }
 
-/// Every convolution unit of `backbone` with the name the ONNX writer gives its layer.
-fn units_mut(backbone: &mut Backbone) -> Vec<(String, &mut ConvUnit)> {
-    let mut units = Vec::new();
-    for (i, b) in backbone.context.iter_mut().enumerate() {
-        for (name, unit) in [
-            ("shortcut", &mut b.shortcut),
-            ("conv_a", &mut b.conv_a),
-            ("conv_b", &mut b.conv_b),
-        ] {
-            units.push((format!("context{i}.{name}"), unit));
-        }
-    }
-    for (i, b) in backbone.encoder.iter_mut().enumerate() {
-        for (name, unit) in [
-            ("shortcut", &mut b.shortcut),
-            ("conv_a", &mut b.conv_a),
-            ("conv_b", &mut b.conv_b),
-            ("conv_c", &mut b.conv_c),
-            ("fuse", &mut b.fuse),
-        ] {
-            units.push((format!("encoder{i}.{name}"), unit));
-        }
-    }
-    for (i, b) in backbone.decoder.iter_mut().enumerate() {
-        for (name, unit) in [
-            ("conv_a", &mut b.conv_a),
-            ("conv_b", &mut b.conv_b),
-            ("conv_c", &mut b.conv_c),
-            ("fuse", &mut b.fuse),
-        ] {
-            units.push((format!("decoder{i}.{name}"), unit));
-        }
-    }
-    if let Some(tail) = &mut backbone.tail {
-        units.push((TAIL_LAYER.to_string(), &mut tail.fuse));
-    }
-    units
-}
-
 /// `weights` as a tensor of `expected` shape on `device`.
 fn tensor<const D: usize>(
     graph: &GraphLayers,
@@ -446,7 +406,7 @@ fn read_backbone(
     backbone: &mut Backbone,
     device: &Device,
 ) -> Result<(), ReadError> {
-    let units = units_mut(backbone);
+    let units = backbone.units_mut();
     if units.len() != graph.layers.len() {
         let known: Vec<&str> = units.iter().map(|(l, _)| l.as_str()).collect();
         let extra: Vec<&String> = graph

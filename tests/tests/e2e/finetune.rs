@@ -11,7 +11,7 @@ use burn::tensor::{Device, Distribution, Tensor};
 
 use lidarseg_export::bundle::run::{ExportOptions, export_run};
 use lidarseg_export::fewshot::base::{BaseError, BaseModel, BaseSource, PARITY_LIMIT};
-use lidarseg_export::fewshot::config::FewShotConfig;
+use lidarseg_export::fewshot::config::{BatchNormStatistics, FewShotConfig};
 use lidarseg_export::fewshot::finetune::{FewShotRecord, FineTune, FineTuneError, Shots, finetune};
 use lidarseg_export::fewshot::method::{METHODS, Method};
 use lidarseg_export::fewshot::reproduce::{Grid, ReproduceError, reproduce};
@@ -62,6 +62,17 @@ fn base_head_moved(tuned: &SegmentationModel, base: &SegmentationModel) -> f32 {
         _ => 0.0,
     };
     weights.max(biases)
+}
+
+/// The committed tiny bundle as a base, with a tiny dataset under `dir` (seed 2 puts every
+/// novel class into sequence 00) and a base config naming its class file.
+fn bundle_base(dir: &Path) -> (BaseSource, PathBuf) {
+    let (sensor, data) = tiny_dataset(dir, 8, 2);
+    let source = BaseSource::Bundle {
+        dir: tiny_bundle(),
+        config: config_file(dir, &sensor, 1),
+    };
+    (source, data)
 }
 
 /// The adaptation of `source` by `method` from one drawn shot per class (seed 3) into `out`.
@@ -224,11 +235,7 @@ fn every_method_adapts_the_committed_bundle_and_only_the_frozen_backbones_stay_i
 #[test]
 fn both_shot_label_settings_train_and_are_recorded() {
     let dir = tempfile::tempdir().unwrap();
-    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
-    let source = BaseSource::Bundle {
-        dir: tiny_bundle(),
-        config: config_file(dir.path(), &sensor, 1),
-    };
+    let (source, data) = bundle_base(dir.path());
     let device = Device::flex();
     let base = BaseModel::open(&source, &device).unwrap();
     for (labels, name) in [(ShotLabels::Novel, "novel"), (ShotLabels::All, "all")] {
@@ -270,15 +277,63 @@ fn both_shot_label_settings_train_and_are_recorded() {
     }
 }
 
+/// The largest change of the backbone's BatchNorm running means from `base`'s.
+fn running_means_moved(tuned: &mut SegmentationModel, base: &mut SegmentationModel) -> f32 {
+    let means = |m: &mut SegmentationModel| -> Vec<Tensor<1>> {
+        m.backbone
+            .units_mut()
+            .into_iter()
+            .filter_map(|(_, u)| u.bn.as_ref().map(|bn| bn.running_mean.value()))
+            .collect()
+    };
+    means(tuned)
+        .into_iter()
+        .zip(means(base))
+        .map(|(a, b)| (a - b).abs().max().into_scalar::<f32>())
+        .fold(0.0, f32::max)
+}
+
+/// `batch_norm_statistics = "keep"` leaves a trained backbone's running statistics the base
+/// model's while its weights train; `update` moves them.
+#[test]
+fn batch_norm_statistics_are_kept_or_updated_as_configured() {
+    let dir = tempfile::tempdir().unwrap();
+    let (source, data) = bundle_base(dir.path());
+    let device = Device::flex();
+    let mut base = BaseModel::open(&source, &device).unwrap().model;
+    let ours = Method::named("ours").unwrap();
+    for (statistics, name) in [
+        (BatchNormStatistics::Keep, "keep"),
+        (BatchNormStatistics::Update, "update"),
+    ] {
+        let mut config = schedule();
+        config.batch_norm_statistics = statistics;
+        let out = dir.path().join(name);
+        finetune(
+            &one_shot(&source, &data, &out, ours, &config),
+            &mut Recorder::default(),
+        )
+        .unwrap();
+        let mut tuned = SavedRun::load(&out, &device).unwrap().model;
+        let moved = running_means_moved(&mut tuned, &mut base);
+        match statistics {
+            BatchNormStatistics::Keep => assert_eq!(moved, 0.0, "{name}"),
+            BatchNormStatistics::Update => assert!(moved > 0.0, "{name}"),
+        }
+        let features =
+            |m: &SegmentationModel| m.backbone_forward(Tensor::<4>::ones([1, 5, 16, 256], &device));
+        assert!(
+            max_abs_diff(features(&tuned), features(&base)) > 0.0,
+            "{name}: the backbone did not train"
+        );
+    }
+}
+
 /// A grid resumes from its finished cells, but not into the other shot-label setting.
 #[test]
 fn a_grid_resumes_only_in_its_own_shot_label_setting() {
     let dir = tempfile::tempdir().unwrap();
-    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
-    let source = BaseSource::Bundle {
-        dir: tiny_bundle(),
-        config: config_file(dir.path(), &sensor, 1),
-    };
+    let (source, data) = bundle_base(dir.path());
     let out = dir.path().join("grid");
     let novel = schedule();
     let mut all = schedule();
