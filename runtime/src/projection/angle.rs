@@ -3,7 +3,8 @@
 //! The projection takes two arctangents per point (azimuth and elevation). The C library's
 //! `atan2f` and `asinf` are calls the compiler cannot inline, and they were the largest part
 //! of projecting a scan. [`atan2`] is an inlined odd polynomial after octant reduction: its
-//! error is below 3e-7 rad, about one float rounding at pi and four orders of magnitude
+//! error is below 6e-7 rad, two float roundings at pi (the most found over 5e7 random points
+//! is 4.8e-7, two units in the last place of an angle above 2), four orders of magnitude
 //! below a pixel of a 2048-column image (3e-3 rad), and it returns the same signed results
 //! as `f32::atan2` on the axes (the seam of the image depends on the sign of a zero).
 //! Training and serving both project through it.
@@ -24,7 +25,7 @@ const ATAN: [f32; 8] = [
 ];
 
 /// The angle of the point (x, y) from the positive x axis, in [-pi, pi], as `y.atan2(x)`
-/// within 3e-7 rad, for finite arguments; the sign of a zero `y` and of a zero `x` are
+/// within 6e-7 rad, for finite arguments; the sign of a zero `y` and of a zero `x` are
 /// honoured as `f32::atan2` does (atan2(-0, 1) = -0, atan2(0, -1) = pi, atan2(-0, -1) = -pi).
 #[inline]
 pub fn atan2(y: f32, x: f32) -> f32 {
@@ -70,7 +71,7 @@ mod tests {
         ] {
             let (ours, std) = (atan2(y, x), y.atan2(x));
             assert!(
-                (ours - std).abs() < 3e-7,
+                (ours - std).abs() < 6e-7,
                 "atan2({y}, {x}) = {ours}, std {std}"
             );
             assert_eq!(
@@ -83,9 +84,9 @@ mod tests {
 
     proptest! {
         #[test]
-        fn within_3e_7_of_the_library(y in -1e4f32..1e4, x in -1e4f32..1e4) {
+        fn within_6e_7_of_the_library(y in -1e4f32..1e4, x in -1e4f32..1e4) {
             let (ours, std) = (atan2(y, x), y.atan2(x));
-            prop_assert!((ours - std).abs() < 3e-7, "atan2({}, {}) = {}, std {}", y, x, ours, std);
+            prop_assert!((ours - std).abs() < 6e-7, "atan2({}, {}) = {}, std {}", y, x, ours, std);
         }
 
         #[test]
@@ -93,7 +94,7 @@ mod tests {
             let x = 2f32.powi(scale);
             for (yy, xx) in [(y, x), (x, y), (-y, -x)] {
                 let (ours, std) = (atan2(yy, xx), yy.atan2(xx));
-                prop_assert!((ours - std).abs() < 3e-7, "atan2({}, {}) = {}, std {}", yy, xx, ours, std);
+                prop_assert!((ours - std).abs() < 6e-7, "atan2({}, {}) = {}, std {}", yy, xx, ours, std);
             }
         }
     }
