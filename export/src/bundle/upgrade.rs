@@ -3,15 +3,13 @@
 //! backbone must compute what the old one computes, in tract, or nothing is written.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use burn::tensor::Device;
 use lidarseg_runtime::bundle::manifest::{BACKBONE_FILE, BundleKind, HEAD_FILE, Manifest};
 use lidarseg_runtime::bundle::verify::{BundleError, verify};
 use lidarseg_runtime::engine::network::{Network, NetworkError};
-use tract_onnx::prelude::{TValue, Tensor as TractTensor};
 
-use crate::fewshot::base::{PARITY_LIMIT, probe_input, relative_difference};
+use crate::fewshot::base::{PARITY_LIMIT, TractProbe, parity_of, tract_probe};
 use crate::onnx::model::TailLayout;
 use crate::onnx::read::{GraphLayers, ReadError, read_model};
 
@@ -117,23 +115,17 @@ pub fn upgrade(dir: &Path, out: &Path, version: Option<u32>) -> Result<Upgraded,
             .map_or(&[][..], |(_, bytes)| bytes.as_slice())
     };
     let (new_backbone, new_head) = (file(BACKBONE_FILE), file(HEAD_FILE));
-    let old = run_pair(dir, &spec.input_shape, backbone, &bundle.head)?;
-    let new = run_pair(out, &spec.input_shape, new_backbone, new_head)?;
-    let mut parity = [0.0f32; 2];
-    for (slot, (name, a, b)) in parity.iter_mut().zip([
-        (spec.file.as_str(), &new.0, &old.0),
-        (manifest.head.file.as_str(), &new.1, &old.1),
-    ]) {
-        let relative = relative_difference(a, b);
-        if relative.is_nan() || relative > PARITY_LIMIT {
-            return Err(UpgradeError::Parity {
-                bundle: dir.to_path_buf(),
-                file: name.to_string(),
-                relative,
-            });
-        }
-        *slot = relative;
-    }
+    let old = probe(dir, &spec.input_shape, backbone, &bundle.head)?;
+    let new = probe(out, &spec.input_shape, new_backbone, new_head)?;
+    let parity = parity_of([
+        (spec.file.as_str(), &new.features, &old.features),
+        (manifest.head.file.as_str(), &new.logits, &old.logits),
+    ])
+    .map_err(|breach| UpgradeError::Parity {
+        bundle: dir.to_path_buf(),
+        file: breach.file,
+        relative: breach.relative,
+    })?;
     write_bundle_dir(out, &built.files)?;
     Ok(Upgraded {
         manifest: built.manifest,
@@ -143,43 +135,20 @@ pub fn upgrade(dir: &Path, out: &Path, version: Option<u32>) -> Result<Upgraded,
     })
 }
 
-/// The features and logits of a backbone and head (ONNX bytes, loaded as the runtime loads
+/// What tract computes from a backbone and a head (ONNX bytes, loaded as the runtime loads
 /// them) on the probe input of `shape`; `bundle` names them in errors.
-fn run_pair(
+fn probe(
     bundle: &Path,
     shape: &[usize],
     backbone: &[u8],
     head: &[u8],
-) -> Result<(Vec<f32>, Vec<f32>), UpgradeError> {
+) -> Result<TractProbe, UpgradeError> {
     let tract = |source| UpgradeError::Tract {
         bundle: bundle.to_path_buf(),
         source,
     };
-    let mut backbone = Network::from_bytes("backbone.onnx", backbone, shape, 1).map_err(tract)?;
-    let input = TractTensor::from_shape(shape, &probe_input(shape.iter().product()))
-        .map_err(|e| run_failed(&backbone, e.to_string()))
-        .map_err(tract)?;
-    let features = backbone
-        .run(TValue::from_const(Arc::new(input)))
-        .map_err(tract)?;
+    let mut backbone = Network::from_bytes(BACKBONE_FILE, backbone, shape, 1).map_err(tract)?;
     let mut head =
-        Network::from_bytes("head.onnx", head, backbone.output_shape(), 1).map_err(tract)?;
-    let logits = head.run(features.clone()).map_err(tract)?;
-    Ok((
-        values(&backbone, &features).map_err(tract)?,
-        values(&head, &logits).map_err(tract)?,
-    ))
-}
-
-fn run_failed(network: &Network, reason: String) -> NetworkError {
-    NetworkError::Run {
-        file: network.file().to_string(),
-        reason,
-    }
-}
-
-fn values(network: &Network, t: &TValue) -> Result<Vec<f32>, NetworkError> {
-    t.try_as_plain_ram()
-        .and_then(|v| v.as_slice::<f32>().map(<[f32]>::to_vec))
-        .map_err(|e| run_failed(network, e.to_string()))
+        Network::from_bytes(HEAD_FILE, head, backbone.output_shape(), 1).map_err(tract)?;
+    tract_probe(&mut backbone, &mut head).map_err(tract)
 }

@@ -22,7 +22,7 @@ use lidarseg_runtime::classes::DatasetClasses;
 use lidarseg_runtime::classes::table::{ChannelRole, ClassTable};
 use lidarseg_runtime::config::ConfigError;
 use lidarseg_runtime::engine::load::{LoadError, load_full};
-use lidarseg_runtime::engine::network::NetworkError;
+use lidarseg_runtime::engine::network::{Network, NetworkError};
 
 use crate::model::{ModelConfig, SegmentationModel};
 use crate::onnx::model::TailLayout;
@@ -311,38 +311,24 @@ impl BaseModel {
             file: file.to_string(),
             reason,
         };
-        let host = probe_input(shape.iter().product());
-        let tensor = TractTensor::from_shape(&shape, &host)
-            .map_err(|e| run_error(backbone.file(), e.to_string()))?;
-        let input = Tensor::<4>::from_data(TensorData::new(host, shape.clone()), &device);
-        let features = self.model.backbone_forward(input.clone());
+        let tract = tract_probe(&mut backbone, &mut head)
+            .map_err(|e| run_error(e.file(), e.to_string()))?;
+        let input = Tensor::<4>::from_data(TensorData::new(tract.input, shape), &device);
+        let features = self.model.backbone_forward(input);
         let logits = self.model.head_forward(features.clone());
-        let tract_features = backbone
-            .run(TValue::from_const(Arc::new(tensor)))
-            .map_err(|e: NetworkError| run_error(backbone.file(), e.to_string()))?;
-        let tract_logits = head
-            .run(tract_features.clone())
-            .map_err(|e| run_error(head.file(), e.to_string()))?;
-        let mut parity = [0.0f32; 2];
-        for (slot, (file, ours, theirs)) in parity.iter_mut().zip([
-            (backbone.file(), features, &tract_features),
-            (head.file(), logits, &tract_logits),
-        ]) {
-            let ours = host_values(ours, file).map_err(|r| run_error(file, r))?;
-            let theirs = theirs
-                .try_as_plain_ram()
-                .and_then(|v| v.as_slice::<f32>().map(<[f32]>::to_vec))
-                .map_err(|e| run_error(file, e.to_string()))?;
-            let relative = relative_difference(&ours, &theirs);
-            if relative.is_nan() || relative > PARITY_LIMIT {
-                return Err(BaseError::Parity {
-                    bundle: bundle.dir.clone(),
-                    file: file.to_string(),
-                    relative,
-                });
-            }
-            *slot = relative;
-        }
+        let ours = [
+            host_values(features, backbone.file()).map_err(|r| run_error(backbone.file(), r))?,
+            host_values(logits, head.file()).map_err(|r| run_error(head.file(), r))?,
+        ];
+        let parity = parity_of([
+            (backbone.file(), &ours[0], &tract.features),
+            (head.file(), &ours[1], &tract.logits),
+        ])
+        .map_err(|breach| BaseError::Parity {
+            bundle: bundle.dir.clone(),
+            file: breach.file,
+            relative: breach.relative,
+        })?;
         Ok(Some(Parity {
             features: parity[0],
             logits: parity[1],
@@ -350,9 +336,76 @@ impl BaseModel {
     }
 }
 
+/// What tract computes from a backbone and a head on the probe input.
+pub(crate) struct TractProbe {
+    /// The probe input, of the backbone's input shape.
+    pub input: Vec<f32>,
+    /// The backbone's output.
+    pub features: Vec<f32>,
+    /// The head's output on those features.
+    pub logits: Vec<f32>,
+}
+
+/// Runs `backbone`, then `head` on its features, on the probe input of the backbone's shape.
+pub(crate) fn tract_probe(
+    backbone: &mut Network,
+    head: &mut Network,
+) -> Result<TractProbe, NetworkError> {
+    let shape = backbone.input_shape().to_vec();
+    let input = probe_input(shape.iter().product());
+    let tensor =
+        TractTensor::from_shape(&shape, &input).map_err(|e| not_run(backbone, e.to_string()))?;
+    let features = backbone.run(TValue::from_const(Arc::new(tensor)))?;
+    let logits = head.run(features.clone())?;
+    Ok(TractProbe {
+        input,
+        features: plain_values(backbone, &features)?,
+        logits: plain_values(head, &logits)?,
+    })
+}
+
+fn not_run(network: &Network, reason: String) -> NetworkError {
+    NetworkError::Run {
+        file: network.file().to_string(),
+        reason,
+    }
+}
+
+/// `t`'s values, `network`'s output, as `f32` on the host.
+fn plain_values(network: &Network, t: &TValue) -> Result<Vec<f32>, NetworkError> {
+    t.try_as_plain_ram()
+        .and_then(|v| v.as_slice::<f32>().map(<[f32]>::to_vec))
+        .map_err(|e| not_run(network, e.to_string()))
+}
+
+/// A network's outputs further from the reference than [`PARITY_LIMIT`].
+pub(crate) struct ParityBreach {
+    /// The network.
+    pub file: String,
+    /// max |ours - reference| / max |reference| (NaN when the outputs differ in size).
+    pub relative: f32,
+}
+
+/// The relative differences of the features and the logits, `(file, ours, reference)` each,
+/// or the first beyond [`PARITY_LIMIT`].
+pub(crate) fn parity_of(pairs: [(&str, &[f32], &[f32]); 2]) -> Result<[f32; 2], ParityBreach> {
+    let mut parity = [0.0f32; 2];
+    for (slot, (file, ours, reference)) in parity.iter_mut().zip(pairs) {
+        let relative = relative_difference(ours, reference);
+        if relative.is_nan() || relative > PARITY_LIMIT {
+            return Err(ParityBreach {
+                file: file.to_string(),
+                relative,
+            });
+        }
+        *slot = relative;
+    }
+    Ok(parity)
+}
+
 /// `n` standard normal values from a fixed seed: the input of the parity check, about the
 /// scale of a normalised scan.
-pub(crate) fn probe_input(n: usize) -> Vec<f32> {
+fn probe_input(n: usize) -> Vec<f32> {
     let mut rng = SynthRng::seed_from_u64(PROBE_SEED);
     (0..n).map(|_| normal(&mut rng)).collect()
 }
@@ -363,7 +416,7 @@ fn host_values(t: Tensor<4>, file: &str) -> Result<Vec<f32>, String> {
 }
 
 /// max |a - b| / max |b| (NaN when the lengths differ).
-pub(crate) fn relative_difference(a: &[f32], b: &[f32]) -> f32 {
+fn relative_difference(a: &[f32], b: &[f32]) -> f32 {
     if a.len() != b.len() {
         return f32::NAN;
     }

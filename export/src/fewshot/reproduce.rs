@@ -112,6 +112,14 @@ fn run_cell(
         shots,
         source: Box::new(source),
     };
+    let cell = |scores, seconds| Cell {
+        method: method.name.to_string(),
+        trains: method.trains().to_string(),
+        shots,
+        scores,
+        seconds,
+        run: run.to_path_buf(),
+    };
     let eval = run.join("eval.json");
     if eval.is_file() {
         let record: FewShotRecord = read_toml(&run.join("fewshot.toml"))?;
@@ -124,14 +132,7 @@ fn run_cell(
         }
         let text = std::fs::read_to_string(&eval).map_err(|e| file_error(&eval, e))?;
         let scores: Scores = serde_json::from_str(&text).map_err(|e| file_error(&eval, e))?;
-        return Ok(Cell {
-            method: method.name.to_string(),
-            trains: method.trains().to_string(),
-            shots,
-            scores,
-            seconds: 0.0,
-            run: run.to_path_buf(),
-        });
+        return Ok(cell(scores, 0.0));
     }
     if run.exists() {
         std::fs::remove_dir_all(run).map_err(|e| file_error(run, e))?;
@@ -147,12 +148,5 @@ fn run_cell(
         config: grid.config,
     };
     let summary = finetune(&job, observer).map_err(cell_error)?;
-    Ok(Cell {
-        method: method.name.to_string(),
-        trains: method.trains().to_string(),
-        shots,
-        scores: summary.scores,
-        seconds: started.elapsed().as_secs_f64(),
-        run: run.to_path_buf(),
-    })
+    Ok(cell(summary.scores, started.elapsed().as_secs_f64()))
 }

@@ -45,6 +45,15 @@ pub struct ConvSpec {
     pub dilation: [usize; 2],
 }
 
+impl ConvSpec {
+    /// A 1x1 convolution's: unit stride and dilation, no padding.
+    pub const POINTWISE: Self = Self {
+        stride: [1, 1],
+        pads: [0; 4],
+        dilation: [1, 1],
+    };
+}
+
 /// How DepthToSpace orders channels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DepthToSpaceMode {

@@ -229,9 +229,9 @@ pub(crate) const TAIL_FEATURES: &str = "tail.fuse.features";
 /// The layer of the tail's 1x1 convolution over the network's input.
 pub(crate) const TAIL_INPUT: &str = "tail.fuse.input";
 
-/// The tail: `unit(concat(upsample(x), input))` over the `inputs` input channels, written as `unit`'s BatchNorm and activation
-/// over `upsample(W_x * x + b) + W_i * input`, where `W = [W_x | W_i]` splits the 1x1
-/// convolution's weight by input channel. The two are equal (a 1x1 convolution is linear and
+/// The tail: `unit(concat(upsample(x), input))` over the `inputs` input channels, written as
+/// `unit`'s activation and BatchNorm over `upsample(W_x * x + b) + W_i * input`, where
+/// `W = [W_x | W_i]` splits the 1x1 convolution's weight by input channel. The two are equal (a 1x1 convolution is linear and
 /// per pixel, and nearest upsampling repeats pixels), but the split form convolves the
 /// decoder's features at the low resolution, upsamples fewer channels and never builds the
 /// full-resolution concatenation: on tract this is the cheaper graph (issue 22's profile).
@@ -272,11 +272,6 @@ fn tail_unit(
         .as_ref()
         .map(|b| weights(label, b.val()))
         .transpose()?;
-    let pointwise = ConvSpec {
-        stride: [1, 1],
-        pads: [0; 4],
-        dilation: [1, 1],
-    };
     let low = g.conv(
         TAIL_FEATURES,
         x,
@@ -285,7 +280,7 @@ fn tail_unit(
             shape: vec![out, features, 1, 1],
         },
         bias.as_ref(),
-        pointwise,
+        ConvSpec::POINTWISE,
     );
     let up = g.resize_nearest("tail", &low, [1, 1, tail.factor[0], tail.factor[1]]);
     let direct = g.conv(
@@ -296,7 +291,7 @@ fn tail_unit(
             shape: vec![out, inputs, 1, 1],
         },
         None,
-        pointwise,
+        ConvSpec::POINTWISE,
     );
     let y = g.add("tail", &up, &direct);
     activate(g, label, &tail.fuse, &y)
@@ -377,12 +372,7 @@ pub fn head_graph(
         data: b,
         shape: vec![k],
     };
-    let spec = ConvSpec {
-        stride: [1, 1],
-        pads: [0; 4],
-        dilation: [1, 1],
-    };
-    let logits = g.conv("head", &x, &weight, Some(&bias), spec);
+    let logits = g.conv("head", &x, &weight, Some(&bias), ConvSpec::POINTWISE);
     g.output(&logits, LOGITS, &[1, k, height, width]);
     Ok(g.finish("lidarseg-export"))
 }

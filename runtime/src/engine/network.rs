@@ -60,6 +60,19 @@ pub enum NetworkError {
     },
 }
 
+impl NetworkError {
+    /// The ONNX file the error is about.
+    pub fn file(&self) -> &str {
+        match self {
+            Self::Load { file, .. }
+            | Self::Arity { file, .. }
+            | Self::SymbolicOutput { file, .. }
+            | Self::Panicked { file, .. }
+            | Self::Run { file, .. } => file,
+        }
+    }
+}
+
 /// A loaded network: the optimised plan and its reusable run state.
 #[derive(Debug)]
 pub struct Network {
