@@ -75,6 +75,7 @@ fn main() -> Result<(), BenchError> {
         replicas: &replicas,
         loss: part_loss::<BenchError>(device.clone(), weights),
         seed: config.seed,
+        slower: None,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let batches: Vec<Batch> = (0..4)

@@ -29,9 +29,10 @@ pub struct ReproduceArgs {
         default_value = "gfss,gfss-dyn,lwf,ours,ours-head"
     )]
     methods: Vec<String>,
-    /// Seed of the shots, the same for every method.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    /// Seeds of the shots and of the training, comma-separated: each is one run of every
+    /// method on the same shots, and the tables give the mean and deviation over them.
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    seeds: Vec<u64>,
     /// The output directory: one run per cell under `cells/`, the tables and the plot.
     #[arg(long)]
     out: PathBuf,
@@ -53,13 +54,18 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
     );
     shots.sort_unstable();
     shots.dedup();
+    let seeds = args.seeds.clone();
+    anyhow::ensure!(!seeds.is_empty(), "--seeds must list at least one seed");
+    if let Some(twice) = (1..seeds.len()).find(|&i| seeds[..i].contains(&seeds[i])) {
+        anyhow::bail!("--seeds lists seed {} twice", seeds[twice]);
+    }
     let grid = Grid {
         base: &base,
         data: &args.data,
         out: &args.out,
         methods,
         shots,
-        seed: args.seed,
+        seeds,
         config: &config,
     };
     std::fs::create_dir_all(&args.out)
@@ -74,9 +80,10 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
     let mut progress = Progress::new(0);
     let cells = reproduce(&grid, &mut progress, &mut |c| {
         log::info!(
-            "{} at {} shots: mIoU_b {:.1} mIoU_n {:.1} mIoU {:.1} ({:.0} s{})",
+            "{} at {} shots, seed {}: mIoU_b {:.1} mIoU_n {:.1} mIoU {:.1} ({:.0} s{})",
             c.method,
             c.shots,
+            c.seed,
             c.scores.miou_base,
             c.scores.miou_novel,
             c.scores.miou,

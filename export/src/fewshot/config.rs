@@ -94,6 +94,16 @@ pub struct FewShotOptim {
     pub replicas: usize,
     /// Weight of the distillation term.
     pub kd_weight: f64,
+    /// The backbone's learning rate as a fraction of `lr`, where a method trains it (the
+    /// heads train at `lr`): a backbone that moves less forgets less of the base classes.
+    /// Runs written before this key existed read as 1.
+    #[serde(default = "whole_rate")]
+    pub backbone_lr_factor: f64,
+}
+
+/// The default `optim.backbone_lr_factor`: the backbone at the heads' rate.
+fn whole_rate() -> f64 {
+    1.0
 }
 
 impl FewShotConfig {
@@ -116,6 +126,7 @@ impl FewShotConfig {
                 format!("{} must be a number >= 0", o.kd_weight),
             ));
         }
+        check_positive("optim.backbone_lr_factor", o.backbone_lr_factor)?;
         check_fraction("optim.momentum", o.momentum)?;
         check_fraction("optim.weight_decay", o.weight_decay)?;
         check_counts(&[
@@ -164,6 +175,9 @@ mod tests {
         let mut bad = config.clone();
         bad.optim.kd_weight = -1.0;
         assert_eq!(bad.validate().unwrap_err().key, "optim.kd_weight");
+        let mut bad = config.clone();
+        bad.optim.backbone_lr_factor = 0.0;
+        assert_eq!(bad.validate().unwrap_err().key, "optim.backbone_lr_factor");
         let mut bad = config;
         bad.optim.replicas = bad.optim.batch_size + 1;
         let err = bad.validate().unwrap_err();

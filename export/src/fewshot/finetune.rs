@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use burn::module::Module;
+use burn::module::{Module, ParamGroup};
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
@@ -47,11 +47,11 @@ use crate::model::{Backbone, ModelError, SegmentationModel};
 use crate::onnx::model::TailLayout;
 use crate::run::device::{inference_device, training_device};
 use crate::run::dir::{CheckpointError, RunDir, write_toml};
-use crate::run::prepare::{knn_refiner, prepare, present_frames};
+use crate::run::prepare::{Prepared, knn_refiner, prepare, present_frames};
 use crate::train::base::sgd;
 use crate::train::error::TrainError;
 use crate::train::replicas::{ReplicaError, Replicas};
-use crate::train::steps::{Pass, PassData, Stepper, TrainObserver, finish_pass};
+use crate::train::steps::{Pass, PassData, SlowerGroup, Stepper, TrainObserver, finish_pass};
 use crate::train::tensors::{input_tensor, target};
 
 /// Why an adaptation run stopped.
@@ -200,6 +200,28 @@ fn shot_class_weights(
     Ok(class_weights(&counts, &untargeted, power)?)
 }
 
+/// The shot scans of `job` and what they are: drawn from `prepared`'s training scans, or
+/// every labelled scan of the job's directory.
+fn select_shots(
+    job: &FineTune<'_>,
+    prepared: &Prepared,
+) -> Result<(Arc<[Frame]>, ShotSelection), FineTuneError> {
+    let (classes, min_points) = (&prepared.classes, job.config.min_points);
+    match job.shots {
+        Shots::Drawn(n) => {
+            let train_frames =
+                present_frames(prepared, SplitName::Train, job.data).map_err(TrainError::from)?;
+            let containing = scans_containing(&train_frames, classes, min_points)?;
+            let shots = draw_shots(&containing, classes, n, job.seed, min_points)?;
+            Ok((shot_frames(&train_frames, &shots), shots))
+        }
+        Shots::Labelled(dir) => {
+            let (frames, shots) = labelled_shots(dir, classes, job.seed, min_points)?;
+            Ok((Arc::from(frames), shots))
+        }
+    }
+}
+
 /// Runs one adaptation (see the module docs), reporting to `observer`.
 pub fn finetune(
     job: &FineTune<'_>,
@@ -218,20 +240,7 @@ pub fn finetune(
     let classes = &prepared.classes;
     let valid_frames =
         present_frames(&prepared, SplitName::Valid, job.data).map_err(TrainError::from)?;
-    let min_points = job.config.min_points;
-    let (frames, shots) = match job.shots {
-        Shots::Drawn(n) => {
-            let train_frames =
-                present_frames(&prepared, SplitName::Train, job.data).map_err(TrainError::from)?;
-            let containing = scans_containing(&train_frames, classes, min_points)?;
-            let shots = draw_shots(&containing, classes, n, job.seed, min_points)?;
-            (shot_frames(&train_frames, &shots), shots)
-        }
-        Shots::Labelled(dir) => {
-            let (frames, shots) = labelled_shots(dir, classes, job.seed, min_points)?;
-            (Arc::from(frames), shots)
-        }
-    };
+    let (frames, shots) = select_shots(job, &prepared)?;
 
     let table = ClassTable::with_novel(classes);
     let old = table.len() - table.channels_with(ChannelRole::Novel).len();
@@ -273,6 +282,7 @@ pub fn finetune(
     let replicas = Replicas::new(job.config.optim.replicas).map_err(TrainError::from)?;
     let stepper = Stepper {
         replicas: &replicas,
+        slower: slower_backbone(&model, job),
         loss: method_loss(job, teacher, frozen_backbone, weights, old),
         seed: job.seed,
     };
@@ -345,6 +355,16 @@ fn write_run_files(
             backbone_layout: base.bundle.as_ref().map(|_| base.tail_layout),
         },
     )
+}
+
+/// The backbone as a slower group where the job trains it at `optim.backbone_lr_factor` of
+/// the heads' rate.
+fn slower_backbone(model: &SegmentationModel, job: &FineTune<'_>) -> Option<SlowerGroup> {
+    let factor = job.config.optim.backbone_lr_factor;
+    (!job.method.freeze_backbone && factor != 1.0).then(|| SlowerGroup {
+        params: ParamGroup::ids_from_module(model.backbone.clone()),
+        factor,
+    })
 }
 
 /// `model` with what `method` does not train taken out of autodiff, and the frozen backbone

@@ -1,11 +1,13 @@
-//! `reproduce`: the paper's experiment grid — every method at every shot count on the same
-//! shots — and, after every cell, its tables and plot ([`crate::report`]: Table I, II, III as
-//! Markdown and CSV, the cells as JSON, the three measures against shots as SVG).
+//! `reproduce`: the paper's experiment grid — every method at every shot count and every
+//! seed, all methods on the same shots for a seed — and, after every cell, its tables and
+//! plot ([`crate::report`]: Table I, II, III as Markdown and CSV with the mean and deviation
+//! over seeds, the cells as JSON, the three measures against shots as SVG with error bars).
 //!
-//! Each cell is a few-shot run under `DIR/cells/<method>-<shots>`; a cell whose `eval.json`
-//! exists is finished and read back, not rerun, so an interrupted grid resumes where it
-//! stopped (an unfinished cell is started over); a finished cell of the other shot-label
-//! setting is refused rather than read into this grid's tables.
+//! Each cell is a few-shot run under `DIR/cells/<method>-<shots>-seed<seed>`; a cell whose
+//! `eval.json` exists is finished and read back, not rerun, so an interrupted grid resumes
+//! where it stopped (an unfinished cell is started over); a finished cell of the other
+//! shot-label setting, or of another seed, is refused rather than read into this grid's
+//! tables.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -35,8 +37,8 @@ pub struct Grid<'a> {
     pub methods: Vec<Method>,
     /// Shot counts, increasing.
     pub shots: Vec<usize>,
-    /// Seed of the shots (the same for every method).
-    pub seed: u64,
+    /// Seeds of the shots and of the training (each the same for every method), in order.
+    pub seeds: Vec<u64>,
     /// The schedule of every cell.
     pub config: &'a FewShotConfig,
 }
@@ -68,42 +70,57 @@ pub enum ReproduceError {
         /// The grid's.
         expected: ShotLabels,
     },
+    /// A finished cell in the output directory was trained with another seed than its
+    /// directory names.
+    #[error("{run} was trained with seed {found}, its directory names seed {expected}")]
+    Seed {
+        /// The cell's run directory.
+        run: PathBuf,
+        /// The seed its record holds.
+        found: u64,
+        /// The seed the grid expects there.
+        expected: u64,
+    },
     /// A file could not be read or written.
     #[error(transparent)]
     File(#[from] CheckpointError),
 }
 
-/// Runs (or reads back) every cell of `grid`, then writes the tables and the plot into
-/// `grid.out` (after every cell); returns the cells in method-major order. `observer` sees each cell's training;
-/// `on_cell` is told of each cell as it finishes.
+/// Runs (or reads back) every cell of `grid`, seed by seed (so that a grid stopped early has
+/// every method at its first seeds), and writes the tables and the plot into `grid.out` after
+/// every cell; returns the cells in seed, then method, then shots order. `observer` sees each
+/// cell's training; `on_cell` is told of each cell as it finishes.
 pub fn reproduce(
     grid: &Grid<'_>,
     observer: &mut dyn TrainObserver,
     on_cell: &mut dyn FnMut(&Cell),
 ) -> Result<Vec<Cell>, ReproduceError> {
     let mut cells = Vec::new();
-    for method in &grid.methods {
-        for &shots in &grid.shots {
-            let run = grid
-                .out
-                .join("cells")
-                .join(format!("{}-{shots}", method.name));
-            let cell = run_cell(grid, *method, shots, &run, observer)?;
-            on_cell(&cell);
-            cells.push(cell);
-            // The tables so far, so a long grid shows its progress.
-            write_tables(grid.out, &cells, &grid.shots)?;
+    for &seed in &grid.seeds {
+        for method in &grid.methods {
+            for &shots in &grid.shots {
+                let run = grid
+                    .out
+                    .join("cells")
+                    .join(format!("{}-{shots}-seed{seed}", method.name));
+                let cell = run_cell(grid, *method, shots, seed, &run, observer)?;
+                on_cell(&cell);
+                cells.push(cell);
+                // The tables so far, so a long grid shows its progress.
+                write_tables(grid.out, &cells, &grid.shots)?;
+            }
         }
     }
     Ok(cells)
 }
 
-/// The cell of `method` at `shots` shots in run directory `run`: read back where its
-/// `eval.json` exists, else trained anew (an unfinished run there started over).
+/// The cell of `method` at `shots` shots and `seed` in run directory `run`: read back where
+/// its `eval.json` exists, else trained anew (an unfinished run there started over).
 fn run_cell(
     grid: &Grid<'_>,
     method: Method,
     shots: usize,
+    seed: u64,
     run: &Path,
     observer: &mut dyn TrainObserver,
 ) -> Result<Cell, ReproduceError> {
@@ -116,6 +133,7 @@ fn run_cell(
         method: method.name.to_string(),
         trains: method.trains().to_string(),
         shots,
+        seed,
         scores,
         seconds,
         run: run.to_path_buf(),
@@ -128,6 +146,13 @@ fn run_cell(
                 run: run.to_path_buf(),
                 found: record.config.shot_labels,
                 expected: grid.config.shot_labels,
+            });
+        }
+        if record.seed != seed {
+            return Err(ReproduceError::Seed {
+                run: run.to_path_buf(),
+                found: record.seed,
+                expected: seed,
             });
         }
         let text = std::fs::read_to_string(&eval).map_err(|e| file_error(&eval, e))?;
@@ -144,7 +169,7 @@ fn run_cell(
         out: run,
         method,
         shots: Shots::Drawn(shots),
-        seed: grid.seed,
+        seed,
         config: grid.config,
     };
     let summary = finetune(&job, observer).map_err(cell_error)?;

@@ -49,11 +49,12 @@ mod tests {
     use lidarseg_runtime::classes::Role;
     use lidarseg_runtime::tools::metrics::ClassScore;
 
-    fn cell_of(method: &str, shots: usize, base: f64, novel: f64) -> Cell {
+    fn cell_of(method: &str, shots: usize, seed: u64, base: f64, novel: f64) -> Cell {
         Cell {
             method: method.to_string(),
             trains: "all".to_string(),
             shots,
+            seed,
             scores: Scores {
                 miou_base: base,
                 miou_novel: novel,
@@ -75,10 +76,10 @@ mod tests {
     #[test]
     fn tables_hold_every_cell_and_mark_missing_ones() {
         let cells = vec![
-            cell_of("ours", 10, 50.0, 20.0),
-            cell_of("ours", 100, 52.0, 40.0),
-            cell_of("lwf", 10, 48.0, 18.0),
-            cell_of("uce", 10, 47.0, 19.0),
+            cell_of("ours", 10, 0, 50.0, 20.0),
+            cell_of("ours", 100, 0, 52.0, 40.0),
+            cell_of("lwf", 10, 0, 48.0, 18.0),
+            cell_of("uce", 10, 0, 47.0, 19.0),
         ];
         let (md, csv) = table_one(&cells, &[10, 100]);
         assert!(
@@ -86,9 +87,10 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("| lwf | 48.0 / 18.0 / 41.7 | — |"), "{md}");
+        assert!(md.contains("Seed 0."), "{md}");
         assert_eq!(csv.lines().count(), 5);
         let (md, _) = table_two(&cells);
-        assert!(md.contains("| ours | 100 | 40.0 |"), "{md}");
+        assert!(md.contains("| ours | 100 | 1 | 40.0 |"), "{md}");
         let (md, csv) = table_three(&cells, &[10, 100]);
         assert!(
             md.contains("| uce | all | 41.1 | — |") && !md.contains("ours"),
@@ -97,6 +99,41 @@ mod tests {
         assert_eq!(csv.lines().count(), 2);
         let svg = plot_svg(&cells, &[10, 100]);
         assert_eq!(svg.matches("<polyline").count(), 3 * 3);
+        assert_eq!(svg.matches("error-bar").count(), 0);
         assert!(svg.contains(">lwf</text>"));
+    }
+
+    #[test]
+    fn seeds_are_summarised_as_mean_and_deviation() {
+        let cells = vec![
+            cell_of("ours", 10, 0, 30.0, 20.0),
+            cell_of("ours", 10, 1, 32.0, 22.0),
+            cell_of("ours", 10, 2, 34.0, 27.0),
+            cell_of("ours", 100, 0, 40.0, 30.0),
+            cell_of("gfss", 10, 0, 36.0, 18.0),
+            cell_of("gfss", 10, 1, 36.0, 18.0),
+            cell_of("gfss", 10, 2, 36.0, 18.0),
+        ];
+        let (md, csv) = table_one(&cells, &[10, 100]);
+        assert!(
+            md.contains("| ours | 32.0 ± 2.0 / 23.0 ± 3.6 / 30.1 ± 2.3 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| 40.0 / 30.0 / 37.9 (1 of 3 seeds) |"),
+            "a figure of fewer seeds is marked: {md}"
+        );
+        assert!(md.contains("| gfss | 36.0 ± 0.0 / 18.0 ± 0.0 /"), "{md}");
+        assert!(md.contains("over seeds 0, 1, 2."), "{md}");
+        assert!(csv.contains("\nours,10,3,32.00,2.00,23.00,3.61,"), "{csv}");
+        let (md, csv) = table_two(&cells);
+        assert!(md.contains("| ours | 10 | 3 | 23.0 |"), "{md}");
+        assert_eq!(csv.lines().count(), 1 + 3, "one row per method and shots");
+        let svg = plot_svg(&cells, &[10, 100]);
+        assert_eq!(
+            svg.matches("error-bar").count(),
+            3 * 2,
+            "ours and gfss at 10 shots, in each panel"
+        );
     }
 }

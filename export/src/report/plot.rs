@@ -1,9 +1,10 @@
 //! The plot of a grid of cells: mIoU_b, mIoU_n and mIoU against shots, one line per
-//! method, as an SVG of three panels with a legend below them.
+//! method through its means over seeds, with error bars of one standard deviation where it
+//! has several, as an SVG of three panels with a legend below them.
 
 use std::fmt::Write as _;
 
-use super::cells::{Cell, cell, methods_of};
+use super::cells::{Cell, Spread, methods_of, seeds_of};
 use crate::eval::metrics::Scores;
 
 /// One of the plotted scores.
@@ -102,7 +103,7 @@ impl Panel<'_> {
             y0 - 10.0
         );
         for tick in [0, 20, 40, 60, 80, 100] {
-            let y = y0 + PANEL * (1.0 - f64::from(tick) / 100.0);
+            let y = y_of(f64::from(tick));
             let _ = writeln!(
                 svg,
                 "<line x1=\"{x0}\" y1=\"{y}\" x2=\"{}\" y2=\"{y}\" stroke=\"#eee\"/><text x=\"{}\" y=\"{}\" text-anchor=\"end\">{tick}</text>",
@@ -121,36 +122,50 @@ impl Panel<'_> {
         }
     }
 
-    /// The line of `method`'s `value` in `colour`, through the shot counts it has a cell
-    /// at, with a dot at each.
+    /// The line of `method`'s mean `value` in `colour`, through the shot counts it has cells
+    /// at, with a dot at each and an error bar of one standard deviation where there are
+    /// several seeds.
     fn line(&self, svg: &mut String, cells: &[Cell], method: &str, colour: &str, value: Measure) {
-        let (x0, y0) = (self.x0, MARGIN);
-        let points: Vec<String> = self
+        let x0 = self.x0;
+        let spreads: Vec<(f64, Spread)> = self
             .axis
             .shots
             .iter()
-            .filter_map(|&s| cell(cells, method, s).map(|c| (s, value(&c.scores))))
-            .map(|(s, v)| {
-                format!(
-                    "{:.1},{:.1}",
-                    x0 + self.axis.x(s),
-                    y0 + PANEL * (1.0 - v.clamp(0.0, 100.0) / 100.0)
-                )
+            .filter_map(|&s| {
+                Spread::over(&seeds_of(cells, method, s), value).map(|v| (x0 + self.axis.x(s), v))
             })
+            .collect();
+        let points: Vec<String> = spreads
+            .iter()
+            .map(|(x, v)| format!("{x:.1},{:.1}", y_of(v.mean)))
             .collect();
         let _ = writeln!(
             svg,
             "<polyline points=\"{}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"/>",
             points.join(" ")
         );
-        for pt in &points {
-            let (x, y) = pt.split_once(',').unwrap_or(("0", "0"));
+        for (x, v) in &spreads {
+            let y = y_of(v.mean);
             let _ = writeln!(
                 svg,
-                "<circle cx=\"{x}\" cy=\"{y}\" r=\"3\" fill=\"{colour}\"/>"
+                "<circle cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"3\" fill=\"{colour}\"/>"
             );
+            if v.seeds > 1 {
+                let (lo, hi) = (y_of(v.mean - v.std), y_of(v.mean + v.std));
+                let _ = writeln!(
+                    svg,
+                    "<path class=\"error-bar\" d=\"M{x:.1},{lo:.1}V{hi:.1}M{:.1},{lo:.1}h8M{:.1},{hi:.1}h8\" stroke=\"{colour}\" fill=\"none\"/>",
+                    x - 4.0,
+                    x - 4.0
+                );
+            }
         }
     }
+}
+
+/// The height in the plot of a score (0 to 100, clamped) on a panel's score axis.
+fn y_of(score: f64) -> f64 {
+    MARGIN + PANEL * (1.0 - score.clamp(0.0, 100.0) / 100.0)
 }
 
 /// The legend entry of the `k`-th method, below the panels.

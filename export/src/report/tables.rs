@@ -1,50 +1,61 @@
 //! The paper's tables of a grid of cells, each as Markdown and CSV: Table I (mIoU_b, mIoU_n,
-//! mIoU per method and shot count), Table II (per-class IoU of every cell) and Table III
-//! (mIoU of the loss ablation's rows).
+//! mIoU per method and shot count), Table II (per-class IoU of every method and shot count)
+//! and Table III (mIoU of the loss ablation's rows). Where a grid ran several seeds, a figure
+//! is the mean over them with the sample standard deviation (`mean ± std`), and the Markdown
+//! ends with the seeds it covers.
 
 use std::fmt::Write as _;
 
-use super::cells::{Cell, cell, methods_of};
+use super::cells::{Cell, Spread, all_seeds, methods_of, seeds_of};
+use crate::eval::metrics::Scores;
 
 /// The rows of the ablation table, in the paper's order.
 pub const ABLATION: [&str; 6] = ["ce", "ce+kd", "ce+ukd", "uce+kd", "uce", "uce+ukd"];
 
+/// Table I's three measures.
+const MEASURES: [fn(&Scores) -> f64; 3] = [|s| s.miou_base, |s| s.miou_novel, |s| s.miou];
+
 /// Table I as Markdown and CSV.
 pub fn table_one(cells: &[Cell], shots: &[usize]) -> (String, String) {
     let mut md = String::from("| method |");
-    let mut csv = String::from("method,shots,miou_base,miou_novel,miou,seconds\n");
+    let mut csv = String::from(
+        "method,shots,seeds,miou_base,miou_base_std,miou_novel,miou_novel_std,miou,miou_std,seconds\n",
+    );
     for s in shots {
         let _ = write!(md, " {s} shots: mIoU_b / mIoU_n / mIoU |");
     }
     md.push_str("\n|---|");
     md.push_str(&"---:|".repeat(shots.len()));
     md.push('\n');
+    let grid_seeds = all_seeds(cells).len();
     for m in methods_of(cells) {
         let _ = write!(md, "| {m} |");
         for &s in shots {
-            match cell(cells, m, s) {
-                Some(c) => {
-                    let r = &c.scores;
-                    let _ = write!(
-                        md,
-                        " {:.1} / {:.1} / {:.1} |",
-                        r.miou_base, r.miou_novel, r.miou
-                    );
-                    let _ = writeln!(
-                        csv,
-                        "{m},{s},{:.2},{:.2},{:.2},{:.0}",
-                        r.miou_base, r.miou_novel, r.miou, c.seconds
-                    );
-                }
-                None => md.push_str(" — |"),
-            }
+            let group = seeds_of(cells, m, s);
+            let spreads: Vec<Spread> = MEASURES
+                .iter()
+                .filter_map(|&value| Spread::over(&group, value))
+                .collect();
+            let [b, n, all] = spreads[..] else {
+                md.push_str(" — |");
+                continue;
+            };
+            let _ = write!(md, " {b} / {n} / {all}{} |", fewer_seeds(b, grid_seeds));
+            let seconds = group.iter().map(|c| c.seconds).sum::<f64>() / group.len() as f64;
+            let _ = writeln!(
+                csv,
+                "{m},{s},{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{seconds:.0}",
+                b.seeds, b.mean, b.std, n.mean, n.std, all.mean, all.std
+            );
         }
         md.push('\n');
     }
+    seeds_line(&mut md, cells);
     (md, csv)
 }
 
-/// Table II (per-class IoU of every cell) as Markdown and CSV.
+/// Table II (per-class IoU, the mean over seeds, of every method and shot count) as Markdown
+/// and CSV.
 pub fn table_two(cells: &[Cell]) -> (String, String) {
     let Some(first) = cells.first() else {
         return (String::new(), String::new());
@@ -55,26 +66,49 @@ pub fn table_two(cells: &[Cell]) -> (String, String) {
         .iter()
         .map(|c| c.name.as_str())
         .collect();
-    let mut md = format!("| method | shots | {} |\n|---|---:|", names.join(" | "));
+    let mut md = format!(
+        "| method | shots | seeds | {} |\n|---|---:|---:|",
+        names.join(" | ")
+    );
     md.push_str(&"---:|".repeat(names.len()));
     md.push('\n');
-    let mut csv = format!("method,shots,{}\n", names.join(","));
+    let mut csv = format!("method,shots,seeds,{}\n", names.join(","));
+    let mut done: Vec<(&str, usize)> = Vec::new();
     for c in cells {
-        let ious: Vec<String> = c
-            .scores
-            .classes
-            .iter()
-            .map(|k| k.iou.map_or("—".to_string(), |v| format!("{v:.1}")))
+        let key = (c.method.as_str(), c.shots);
+        if done.contains(&key) {
+            continue;
+        }
+        done.push(key);
+        let group = seeds_of(cells, key.0, key.1);
+        let ious: Vec<String> = (0..names.len())
+            .map(|k| {
+                Spread::of(
+                    group
+                        .iter()
+                        .filter_map(|g| g.scores.classes.get(k).and_then(|s| s.iou)),
+                )
+                .map_or("—".to_string(), |s| format!("{:.1}", s.mean))
+            })
             .collect();
-        let _ = writeln!(md, "| {} | {} | {} |", c.method, c.shots, ious.join(" | "));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} |",
+            key.0,
+            key.1,
+            group.len(),
+            ious.join(" | ")
+        );
         let _ = writeln!(
             csv,
-            "{},{},{}",
-            c.method,
-            c.shots,
+            "{},{},{},{}",
+            key.0,
+            key.1,
+            group.len(),
             ious.join(",").replace('—', "")
         );
     }
+    seeds_line(&mut md, cells);
     (md, csv)
 }
 
@@ -88,7 +122,9 @@ pub fn table_three(cells: &[Cell], shots: &[usize]) -> (String, String) {
     md.push_str("\n|---|---|");
     md.push_str(&"---:|".repeat(shots.len()));
     md.push('\n');
-    let mut csv = String::from("losses,trains,shots,miou\n");
+    let mut csv = String::from("losses,trains,shots,seeds,miou,miou_std\n");
+    let grid_seeds = all_seeds(cells).len();
+    let mut any = false;
     for m in ABLATION {
         let Some(trains) = cells
             .iter()
@@ -97,17 +133,53 @@ pub fn table_three(cells: &[Cell], shots: &[usize]) -> (String, String) {
         else {
             continue;
         };
+        any = true;
         let _ = write!(md, "| {m} | {trains} |");
         for &s in shots {
-            match cell(cells, m, s) {
-                Some(c) => {
-                    let _ = write!(md, " {:.1} |", c.scores.miou);
-                    let _ = writeln!(csv, "{m},{trains},{s},{:.2}", c.scores.miou);
+            match Spread::over(&seeds_of(cells, m, s), |r| r.miou) {
+                Some(v) => {
+                    let _ = write!(md, " {v}{} |", fewer_seeds(v, grid_seeds));
+                    let _ = writeln!(
+                        csv,
+                        "{m},{trains},{s},{},{:.2},{:.2}",
+                        v.seeds, v.mean, v.std
+                    );
                 }
                 None => md.push_str(" — |"),
             }
         }
         md.push('\n');
     }
+    if any {
+        seeds_line(&mut md, cells);
+    }
     (md, csv)
+}
+
+/// A mark on a figure that has fewer seeds than the grid (a grid still running): `(n of N
+/// seeds)`, else nothing.
+fn fewer_seeds(spread: Spread, grid_seeds: usize) -> String {
+    if spread.seeds < grid_seeds {
+        format!(" ({} of {grid_seeds} seeds)", spread.seeds)
+    } else {
+        String::new()
+    }
+}
+
+/// The closing line of a Markdown table: which seeds its figures are over.
+fn seeds_line(md: &mut String, cells: &[Cell]) {
+    let seeds = all_seeds(cells);
+    if seeds.is_empty() {
+        return;
+    }
+    let list: Vec<String> = seeds.iter().map(u64::to_string).collect();
+    let _ = if seeds.len() > 1 {
+        writeln!(
+            md,
+            "\nMean ± sample standard deviation over seeds {}.",
+            list.join(", ")
+        )
+    } else {
+        writeln!(md, "\nSeed {}.", list.join(", "))
+    };
 }

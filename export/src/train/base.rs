@@ -125,6 +125,7 @@ pub fn train_base(
         replicas: &replicas,
         loss: part_loss::<TrainError>(device.clone(), weights),
         seed: config.seed,
+        slower: None,
     };
     let knn = knn_refiner(config.eval.knn)?;
     let epochs = Epochs {

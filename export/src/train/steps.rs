@@ -11,7 +11,9 @@
 use std::sync::Arc;
 use std::time::Instant;
 
+use burn::module::ParamGroup;
 use burn::optim::ModuleOptimizer;
+use burn::optim::lr_scheduler::module_lr_scheduler::{ModuleLearningRate, ModuleLrScheduler};
 use burn::tensor::Tensor;
 
 use lidarseg_runtime::scan::dataset::Frame;
@@ -43,6 +45,17 @@ pub struct Stepper<'a, L> {
     pub loss: L,
     /// The run's seed: with the step's index, the key of the step's dropout masks.
     pub seed: u64,
+    /// Parameters that train at a fraction of each step's learning rate, if any.
+    pub slower: Option<SlowerGroup>,
+}
+
+/// Parameters that train at `factor` times the run's learning rate (a fine-tuned backbone
+/// under its heads).
+pub struct SlowerGroup {
+    /// The parameters.
+    pub params: ParamGroup,
+    /// Their rate as a fraction of the run's.
+    pub factor: f64,
 }
 
 /// The data the passes of a run go over.
@@ -98,10 +111,11 @@ impl PassTotals {
 }
 
 impl<L> Stepper<'_, L> {
-    /// One optimiser step of `model` on `batch` at learning rate `lr`: the batch's gradients
-    /// on the replicas (dropout keyed by the seed and `step`, the step's index in the run), a
-    /// check that its loss is finite (else [`TrainError::Diverged`] naming `pass` and
-    /// `step`), and the update. Returns the updated model and the batch's loss.
+    /// One optimiser step of `model` on `batch` at learning rate `lr` (the slower group's
+    /// parameters at their fraction of it): the batch's gradients on the replicas (dropout
+    /// keyed by the seed and `step`, the step's index in the run), a check that its loss is
+    /// finite (else [`TrainError::Diverged`] naming `pass` and `step`), and the update.
+    /// Returns the updated model and the batch's loss.
     pub fn step<E>(
         &self,
         model: SegmentationModel,
@@ -125,7 +139,13 @@ impl<L> Stepper<'_, L> {
             }
             .into());
         }
-        Ok((optim.step(lr, model, grads), loss))
+        let rates: ModuleLearningRate = match &self.slower {
+            None => lr.into(),
+            Some(slower) => ModuleLrScheduler::new(lr)
+                .with_group(slower.params.clone(), lr * slower.factor)
+                .step(),
+        };
+        Ok((optim.step(rates, model, grads), loss))
     }
 
     /// One pass over `data`: its batches, at most `pass.max_steps` of them, each a

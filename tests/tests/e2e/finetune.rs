@@ -329,9 +329,70 @@ fn batch_norm_statistics_are_kept_or_updated_as_configured() {
     }
 }
 
-/// A grid resumes from its finished cells, but not into the other shot-label setting.
+/// The change of every backbone convolution weight of `tuned` from `base`, unit by unit.
+fn backbone_steps(tuned: &mut SegmentationModel, base: &mut SegmentationModel) -> Vec<Tensor<4>> {
+    let weights = |m: &mut SegmentationModel| -> Vec<Tensor<4>> {
+        m.backbone
+            .units_mut()
+            .into_iter()
+            .map(|(_, u)| u.conv.weight.val())
+            .collect()
+    };
+    weights(tuned)
+        .into_iter()
+        .zip(weights(base))
+        .map(|(t, b)| t - b)
+        .collect()
+}
+
+/// `optim.backbone_lr_factor` scales the backbone's step and leaves the heads': one step of
+/// `ours` at factor 0.25 moves every backbone weight a quarter as far as at factor 1, and the
+/// novel head as far.
 #[test]
-fn a_grid_resumes_only_in_its_own_shot_label_setting() {
+fn the_backbone_trains_at_its_fraction_of_the_rate() {
+    let dir = tempfile::tempdir().unwrap();
+    let (source, data) = bundle_base(dir.path());
+    let device = Device::flex();
+    let mut base = BaseModel::open(&source, &device).unwrap().model;
+    let ours = Method::named("ours").unwrap();
+    let mut tuned = [1.0, 0.25].map(|factor| {
+        let mut config = schedule();
+        config.optim.steps = 1;
+        config.optim.backbone_lr_factor = factor;
+        let out = dir.path().join(format!("factor-{factor}"));
+        finetune(
+            &one_shot(&source, &data, &out, ours, &config),
+            &mut Recorder::default(),
+        )
+        .unwrap();
+        SavedRun::load(&out, &device).unwrap().model
+    });
+    let [whole, quarter] = &mut tuned;
+    let (full, slow) = (
+        backbone_steps(whole, &mut base),
+        backbone_steps(quarter, &mut base),
+    );
+    let largest = full
+        .iter()
+        .map(|d| d.clone().abs().max().into_scalar::<f32>())
+        .fold(0.0, f32::max);
+    assert!(largest > 0.0, "the backbone did not train");
+    for (k, (f, s)) in full.into_iter().zip(slow).enumerate() {
+        let off = (s - f * 0.25).abs().max().into_scalar::<f32>();
+        assert!(off <= 1e-4 * largest, "unit {k}: {off} off a quarter step");
+    }
+    let novel = |m: &SegmentationModel| m.heads[1].conv.weight.val();
+    let head = (novel(whole) - novel(quarter))
+        .abs()
+        .max()
+        .into_scalar::<f32>();
+    assert!(head <= 1e-6, "the novel head's step changed by {head}");
+}
+
+/// A grid resumes from its finished cells, but not into the other shot-label setting or
+/// another seed.
+#[test]
+fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed() {
     let dir = tempfile::tempdir().unwrap();
     let (source, data) = bundle_base(dir.path());
     let out = dir.path().join("grid");
@@ -344,7 +405,7 @@ fn a_grid_resumes_only_in_its_own_shot_label_setting() {
         out: &out,
         methods: vec![Method::named("gfss").unwrap()],
         shots: vec![1],
-        seed: 3,
+        seeds: vec![3],
         config,
     };
     let first = reproduce(&grid(&novel), &mut Recorder::default(), &mut |_| {}).unwrap();
@@ -370,7 +431,25 @@ fn a_grid_resumes_only_in_its_own_shot_label_setting() {
         ),
         "{err}"
     );
-    assert!(err.to_string().contains("gfss-1"), "{err}");
+    assert!(err.to_string().contains("gfss-1-seed3"), "{err}");
+    let cells = out.join("cells");
+    std::fs::rename(cells.join("gfss-1-seed3"), cells.join("gfss-1-seed4")).unwrap();
+    let other_seed = Grid {
+        seeds: vec![4],
+        ..grid(&novel)
+    };
+    let err = reproduce(&other_seed, &mut Recorder::default(), &mut |_| {}).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ReproduceError::Seed {
+                found: 3,
+                expected: 4,
+                ..
+            }
+        ),
+        "{err}"
+    );
 }
 
 #[test]
