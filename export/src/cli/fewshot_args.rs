@@ -27,6 +27,10 @@ pub struct AdaptArgs {
     /// or from all of them (`all`); overrides the config's `shot_labels`.
     #[arg(long, value_parser = ["novel", "all"])]
     pub shot_labels: Option<String>,
+    /// Score every this many validation frames (1: the whole sequence, as the committed
+    /// grids are scored); overrides the config's `eval.frame_stride`.
+    #[arg(long)]
+    pub eval_stride: Option<usize>,
 }
 
 impl AdaptArgs {
@@ -35,7 +39,7 @@ impl AdaptArgs {
         BaseSource::detect(&self.base, &self.base_config)
     }
 
-    /// The schedule, with `--steps` and `--shot-labels` applied.
+    /// The schedule, with `--steps`, `--shot-labels` and `--eval-stride` applied.
     pub fn schedule(&self) -> anyhow::Result<FewShotConfig> {
         let mut config = FewShotConfig::load(&self.config)?;
         match self.shot_labels.as_deref() {
@@ -48,6 +52,10 @@ impl AdaptArgs {
             anyhow::ensure!(steps > 0, "--steps must be at least 1");
             config.optim.steps = steps;
             config.optim.passes = 0;
+        }
+        if let Some(stride) = self.eval_stride {
+            anyhow::ensure!(stride > 0, "--eval-stride must be at least 1");
+            config.eval.frame_stride = stride;
         }
         Ok(config)
     }
