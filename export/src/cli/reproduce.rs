@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use lidarseg_export::fewshot::method::Method;
-use lidarseg_export::fewshot::reproduce::{Grid, reproduce};
+use lidarseg_export::fewshot::reproduce::{Grid, MissingCells, reproduce};
 use lidarseg_export::report::tables::table_one;
 
 use super::fewshot_args::AdaptArgs;
@@ -33,6 +33,9 @@ pub struct ReproduceArgs {
     /// method on the same shots, and the tables give the mean and deviation over them.
     #[arg(long, value_delimiter = ',', default_value = "0")]
     seeds: Vec<u64>,
+    /// Write the tables of the finished cells only, training none (a grid's progress).
+    #[arg(long)]
+    finished_only: bool,
     /// The output directory: one run per cell under `cells/`, the tables and the plot.
     #[arg(long)]
     out: PathBuf,
@@ -67,6 +70,11 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
         shots,
         seeds,
         config: &config,
+        missing: if args.finished_only {
+            MissingCells::Skip
+        } else {
+            MissingCells::Train
+        },
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;

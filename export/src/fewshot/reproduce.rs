@@ -7,7 +7,7 @@
 //! `eval.json` exists is finished and read back, not rerun, so an interrupted grid resumes
 //! where it stopped (an unfinished cell is started over); a finished cell of the other
 //! shot-label setting, or of another seed, is refused rather than read into this grid's
-//! tables.
+//! tables. A grid may also only gather its finished cells ([`MissingCells::Skip`]).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -41,6 +41,18 @@ pub struct Grid<'a> {
     pub seeds: Vec<u64>,
     /// The schedule of every cell.
     pub config: &'a FewShotConfig,
+    /// Whether a cell not yet finished is trained (`Train`) or left out of the tables
+    /// (`Skip`: the tables of a long grid so far, while it runs elsewhere or later).
+    pub missing: MissingCells,
+}
+
+/// What a grid does with a cell that has not finished.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MissingCells {
+    /// Train it.
+    Train,
+    /// Leave it out.
+    Skip,
 }
 
 /// Why the grid stopped.
@@ -103,6 +115,9 @@ pub fn reproduce(
                     .out
                     .join("cells")
                     .join(format!("{}-{shots}-seed{seed}", method.name));
+                if grid.missing == MissingCells::Skip && !run.join("eval.json").is_file() {
+                    continue;
+                }
                 let cell = run_cell(grid, *method, shots, seed, &run, observer)?;
                 on_cell(&cell);
                 cells.push(cell);

@@ -14,7 +14,7 @@ use lidarseg_export::fewshot::base::{BaseError, BaseModel, BaseSource, PARITY_LI
 use lidarseg_export::fewshot::config::{BatchNormStatistics, FewShotConfig};
 use lidarseg_export::fewshot::finetune::{FewShotRecord, FineTune, FineTuneError, Shots, finetune};
 use lidarseg_export::fewshot::method::{METHODS, Method};
-use lidarseg_export::fewshot::reproduce::{Grid, ReproduceError, reproduce};
+use lidarseg_export::fewshot::reproduce::{Grid, MissingCells, ReproduceError, reproduce};
 use lidarseg_export::fewshot::shots::ShotSelection;
 use lidarseg_export::model::SegmentationModel;
 use lidarseg_export::run::checkpoint::SavedRun;
@@ -407,6 +407,7 @@ fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed() {
         shots: vec![1],
         seeds: vec![3],
         config,
+        missing: MissingCells::Train,
     };
     let first = reproduce(&grid(&novel), &mut Recorder::default(), &mut |_| {}).unwrap();
     assert!(first[0].seconds > 0.0);
@@ -420,6 +421,18 @@ fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed() {
         a.miou,
         b.miou
     );
+    let finished = Grid {
+        shots: vec![1, 2],
+        missing: MissingCells::Skip,
+        ..grid(&novel)
+    };
+    let tables = reproduce(&finished, &mut Recorder::default(), &mut |_| {}).unwrap();
+    assert_eq!(
+        tables.len(),
+        1,
+        "the unfinished 2-shot cell is left out, not trained"
+    );
+    assert!(!out.join("cells/gfss-2-seed3").exists());
     let err = reproduce(&grid(&all), &mut Recorder::default(), &mut |_| {}).unwrap_err();
     assert!(
         matches!(
