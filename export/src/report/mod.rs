@@ -128,6 +128,7 @@ mod tests {
         assert!(csv.contains("\nours,10,3,32.00,2.00,23.00,3.61,"), "{csv}");
         let (md, csv) = table_two(&cells);
         assert!(md.contains("| ours | 10 | 3 | 23.0 |"), "{md}");
+        assert!(md.contains("Means over seeds 0, 1, 2."), "{md}");
         assert_eq!(csv.lines().count(), 1 + 3, "one row per method and shots");
         let svg = plot_svg(&cells, &[10, 100]);
         assert_eq!(

@@ -50,7 +50,7 @@ pub fn table_one(cells: &[Cell], shots: &[usize]) -> (String, String) {
         }
         md.push('\n');
     }
-    seeds_line(&mut md, cells);
+    seeds_line(&mut md, cells, Figures::Spreads);
     (md, csv)
 }
 
@@ -108,7 +108,7 @@ pub fn table_two(cells: &[Cell]) -> (String, String) {
             ious.join(",").replace('—', "")
         );
     }
-    seeds_line(&mut md, cells);
+    seeds_line(&mut md, cells, Figures::Means);
     (md, csv)
 }
 
@@ -151,7 +151,7 @@ pub fn table_three(cells: &[Cell], shots: &[usize]) -> (String, String) {
         md.push('\n');
     }
     if any {
-        seeds_line(&mut md, cells);
+        seeds_line(&mut md, cells, Figures::Spreads);
     }
     (md, csv)
 }
@@ -166,20 +166,31 @@ fn fewer_seeds(spread: Spread, grid_seeds: usize) -> String {
     }
 }
 
+/// What a table's figures are over several seeds.
+#[derive(Clone, Copy)]
+enum Figures {
+    /// Means and deviations.
+    Spreads,
+    /// Means only.
+    Means,
+}
+
 /// The closing line of a Markdown table: which seeds its figures are over.
-fn seeds_line(md: &mut String, cells: &[Cell]) {
+fn seeds_line(md: &mut String, cells: &[Cell], figures: Figures) {
     let seeds = all_seeds(cells);
     if seeds.is_empty() {
         return;
     }
-    let list: Vec<String> = seeds.iter().map(u64::to_string).collect();
-    let _ = if seeds.len() > 1 {
-        writeln!(
-            md,
-            "\nMean ± sample standard deviation over seeds {}.",
-            list.join(", ")
-        )
-    } else {
-        writeln!(md, "\nSeed {}.", list.join(", "))
+    let list = seeds
+        .iter()
+        .map(u64::to_string)
+        .collect::<Vec<_>>()
+        .join(", ");
+    let _ = match (seeds.len() > 1, figures) {
+        (false, _) => writeln!(md, "\nSeed {list}."),
+        (true, Figures::Spreads) => {
+            writeln!(md, "\nMean ± sample standard deviation over seeds {list}.")
+        }
+        (true, Figures::Means) => writeln!(md, "\nMeans over seeds {list}."),
     };
 }
