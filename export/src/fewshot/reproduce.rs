@@ -115,7 +115,7 @@ pub fn reproduce(
                     .out
                     .join("cells")
                     .join(format!("{}-{shots}-seed{seed}", method.name));
-                if grid.missing == MissingCells::Skip && !run.join("eval.json").is_file() {
+                if grid.missing == MissingCells::Skip && !finished_eval(&run).is_file() {
                     continue;
                 }
                 let cell = run_cell(grid, *method, shots, seed, &run, observer)?;
@@ -127,6 +127,12 @@ pub fn reproduce(
         }
     }
     Ok(cells)
+}
+
+/// The file whose presence marks the cell in run directory `run` finished: its scores, which
+/// the run writes last.
+fn finished_eval(run: &Path) -> PathBuf {
+    run.join("eval.json")
 }
 
 /// The cell of `method` at `shots` shots and `seed` in run directory `run`: read back where
@@ -153,7 +159,7 @@ fn run_cell(
         seconds,
         run: run.to_path_buf(),
     };
-    let eval = run.join("eval.json");
+    let eval = finished_eval(run);
     if eval.is_file() {
         let record: FewShotRecord = read_toml(&run.join("fewshot.toml"))?;
         if record.config.shot_labels != grid.config.shot_labels {
