@@ -123,6 +123,26 @@ impl Method {
         }
     }
 
+    /// Whether `other` trains exactly as this method does (the same losses and the same
+    /// parts), whatever its name: Table III's plain-CE row is GFSS, its CE + KD row LwF, so
+    /// one run answers both.
+    pub fn trains_as(&self, other: &Method) -> bool {
+        Method {
+            name: other.name,
+            ..*self
+        } == *other
+    }
+
+    /// This method, then every other method that trains as it does.
+    pub fn twins(&self) -> impl Iterator<Item = Method> + '_ {
+        std::iter::once(*self).chain(
+            METHODS
+                .iter()
+                .filter(move |m| m.name != self.name && self.trains_as(m))
+                .copied(),
+        )
+    }
+
     /// Whether the method needs the frozen base model's outputs.
     pub fn needs_teacher(&self) -> bool {
         self.kd.is_some()
@@ -191,5 +211,30 @@ mod tests {
             Method::named("lwf").unwrap().trains()
         );
         assert!(!Method::named("gfss").unwrap().needs_teacher());
+    }
+
+    #[test]
+    fn the_ablation_rows_that_are_table_one_methods_are_their_twins() {
+        let twins = |name: &str| {
+            Method::named(name)
+                .unwrap()
+                .twins()
+                .map(|m| m.name)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(twins("ce"), ["ce", "gfss"]);
+        assert_eq!(twins("gfss"), ["gfss", "ce"]);
+        assert_eq!(twins("ce+kd"), ["ce+kd", "lwf"]);
+        for alone in [
+            "ours",
+            "ours-head",
+            "gfss-dyn",
+            "uce",
+            "uce+kd",
+            "ce+ukd",
+            "uce+ukd",
+        ] {
+            assert_eq!(twins(alone), [alone], "{alone}");
+        }
     }
 }

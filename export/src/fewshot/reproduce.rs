@@ -7,7 +7,8 @@
 //! `eval.json` exists is finished and read back, not rerun, so an interrupted grid resumes
 //! where it stopped (an unfinished cell is started over); a finished cell of the other
 //! shot-label setting, or of another seed, is refused rather than read into this grid's
-//! tables. A grid may also only gather its finished cells ([`MissingCells::Skip`]).
+//! tables. A method that trains exactly as another (Table III's plain-CE row is GFSS) reads
+//! that method's finished cell instead of training the same run twice. A grid may also only gather its finished cells ([`MissingCells::Skip`]).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -111,14 +112,17 @@ pub fn reproduce(
     for &seed in &grid.seeds {
         for method in &grid.methods {
             for &shots in &grid.shots {
-                let run = grid
-                    .out
-                    .join("cells")
-                    .join(format!("{}-{shots}-seed{seed}", method.name));
-                if grid.missing == MissingCells::Skip && !finished_eval(&run).is_file() {
+                let finished = finished_twin(grid.out, *method, shots, seed);
+                if grid.missing == MissingCells::Skip && finished.is_none() {
                     continue;
                 }
-                let cell = run_cell(grid, *method, shots, seed, &run, observer)?;
+                let cell = match finished {
+                    Some(run) => read_cell(grid, *method, shots, seed, &run)?,
+                    None => {
+                        let run = cell_dir(grid.out, method.name, shots, seed);
+                        train_cell(grid, *method, shots, seed, &run, observer)?
+                    }
+                };
                 on_cell(&cell);
                 cells.push(cell);
                 // The tables so far, so a long grid shows its progress.
@@ -129,15 +133,60 @@ pub fn reproduce(
     Ok(cells)
 }
 
+/// The run directory of `method`'s cell at `shots` shots and `seed`.
+fn cell_dir(out: &Path, method: &str, shots: usize, seed: u64) -> PathBuf {
+    out.join("cells")
+        .join(format!("{method}-{shots}-seed{seed}"))
+}
+
 /// The file whose presence marks the cell in run directory `run` finished: its scores, which
 /// the run writes last.
 fn finished_eval(run: &Path) -> PathBuf {
     run.join("eval.json")
 }
 
-/// The cell of `method` at `shots` shots and `seed` in run directory `run`: read back where
-/// its `eval.json` exists, else trained anew (an unfinished run there started over).
-fn run_cell(
+/// The finished cell that answers `method` at `shots` shots and `seed`: its own, else that of
+/// a method that trains as it does ([`Method::twins`]), which would be the same run.
+fn finished_twin(out: &Path, method: Method, shots: usize, seed: u64) -> Option<PathBuf> {
+    method
+        .twins()
+        .map(|twin| cell_dir(out, twin.name, shots, seed))
+        .find(|run| finished_eval(run).is_file())
+}
+
+/// The cell of `method` at `shots` shots and `seed` read back from the finished run `run`,
+/// which must be of the grid's shot-label setting and of that seed.
+fn read_cell(
+    grid: &Grid<'_>,
+    method: Method,
+    shots: usize,
+    seed: u64,
+    run: &Path,
+) -> Result<Cell, ReproduceError> {
+    let record: FewShotRecord = read_toml(&run.join("fewshot.toml"))?;
+    if record.config.shot_labels != grid.config.shot_labels {
+        return Err(ReproduceError::ShotLabels {
+            run: run.to_path_buf(),
+            found: record.config.shot_labels,
+            expected: grid.config.shot_labels,
+        });
+    }
+    if record.seed != seed {
+        return Err(ReproduceError::Seed {
+            run: run.to_path_buf(),
+            found: record.seed,
+            expected: seed,
+        });
+    }
+    let eval = finished_eval(run);
+    let text = std::fs::read_to_string(&eval).map_err(|e| file_error(&eval, e))?;
+    let scores: Scores = serde_json::from_str(&text).map_err(|e| file_error(&eval, e))?;
+    Ok(cell(method, shots, seed, scores, 0.0, run))
+}
+
+/// The cell of `method` at `shots` shots and `seed`, trained anew in run directory `run` (an
+/// unfinished run there started over).
+fn train_cell(
     grid: &Grid<'_>,
     method: Method,
     shots: usize,
@@ -145,41 +194,6 @@ fn run_cell(
     run: &Path,
     observer: &mut dyn TrainObserver,
 ) -> Result<Cell, ReproduceError> {
-    let cell_error = |source: FineTuneError| ReproduceError::Cell {
-        method: method.name.to_string(),
-        shots,
-        source: Box::new(source),
-    };
-    let cell = |scores, seconds| Cell {
-        method: method.name.to_string(),
-        trains: method.trains().to_string(),
-        shots,
-        seed,
-        scores,
-        seconds,
-        run: run.to_path_buf(),
-    };
-    let eval = finished_eval(run);
-    if eval.is_file() {
-        let record: FewShotRecord = read_toml(&run.join("fewshot.toml"))?;
-        if record.config.shot_labels != grid.config.shot_labels {
-            return Err(ReproduceError::ShotLabels {
-                run: run.to_path_buf(),
-                found: record.config.shot_labels,
-                expected: grid.config.shot_labels,
-            });
-        }
-        if record.seed != seed {
-            return Err(ReproduceError::Seed {
-                run: run.to_path_buf(),
-                found: record.seed,
-                expected: seed,
-            });
-        }
-        let text = std::fs::read_to_string(&eval).map_err(|e| file_error(&eval, e))?;
-        let scores: Scores = serde_json::from_str(&text).map_err(|e| file_error(&eval, e))?;
-        return Ok(cell(scores, 0.0));
-    }
     if run.exists() {
         std::fs::remove_dir_all(run).map_err(|e| file_error(run, e))?;
     }
@@ -193,6 +207,24 @@ fn run_cell(
         seed,
         config: grid.config,
     };
-    let summary = finetune(&job, observer).map_err(cell_error)?;
-    Ok(cell(summary.scores, started.elapsed().as_secs_f64()))
+    let summary = finetune(&job, observer).map_err(|source| ReproduceError::Cell {
+        method: method.name.to_string(),
+        shots,
+        source: Box::new(source),
+    })?;
+    let seconds = started.elapsed().as_secs_f64();
+    Ok(cell(method, shots, seed, summary.scores, seconds, run))
+}
+
+/// A table cell: `method`'s `scores` at `shots` shots and `seed`, from run directory `run`.
+fn cell(method: Method, shots: usize, seed: u64, scores: Scores, seconds: f64, run: &Path) -> Cell {
+    Cell {
+        method: method.name.to_string(),
+        trains: method.trains().to_string(),
+        shots,
+        seed,
+        scores,
+        seconds,
+        run: run.to_path_buf(),
+    }
 }

@@ -392,7 +392,7 @@ fn the_backbone_trains_at_its_fraction_of_the_rate() {
 /// A grid resumes from its finished cells, but not into the other shot-label setting or
 /// another seed.
 #[test]
-fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed() {
+fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed_and_shares_twin_cells() {
     let dir = tempfile::tempdir().unwrap();
     let (source, data) = bundle_base(dir.path());
     let out = dir.path().join("grid");
@@ -421,6 +421,19 @@ fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed() {
         a.miou,
         b.miou
     );
+    let ablation = Grid {
+        methods: vec![Method::named("ce").unwrap()],
+        ..grid(&novel)
+    };
+    let twin = reproduce(&ablation, &mut Recorder::default(), &mut |_| {}).unwrap();
+    assert_eq!(
+        (twin[0].method.as_str(), twin[0].seconds),
+        ("ce", 0.0),
+        "the plain-CE row reads GFSS's finished cell"
+    );
+    assert_eq!(twin[0].run, out.join("cells/gfss-1-seed3"));
+    assert_eq!(twin[0].scores.points, first[0].scores.points);
+    assert!(!out.join("cells/ce-1-seed3").exists());
     let finished = Grid {
         shots: vec![1, 2],
         missing: MissingCells::Skip,
