@@ -8,7 +8,8 @@
 //! where it stopped (an unfinished cell is started over); a finished cell of the other
 //! shot-label setting, or of another seed, is refused rather than read into this grid's
 //! tables. A method that trains exactly as another (Table III's plain-CE row is GFSS) reads
-//! that method's finished cell instead of training the same run twice. A grid may also only gather its finished cells ([`MissingCells::Skip`]).
+//! that method's finished cell instead of training the same run twice. A grid may also only
+//! gather its finished cells ([`MissingCells::Skip`]).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

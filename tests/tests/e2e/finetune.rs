@@ -390,7 +390,7 @@ fn the_backbone_trains_at_its_fraction_of_the_rate() {
 }
 
 /// A grid resumes from its finished cells, but not into the other shot-label setting or
-/// another seed.
+/// another seed; a method that trains as another reads that method's cell.
 #[test]
 fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed_and_shares_twin_cells() {
     let dir = tempfile::tempdir().unwrap();
