@@ -93,7 +93,7 @@ mod tests {
         assert!(md.contains("| ours | 100 | 1 | 40.0 |"), "{md}");
         let (md, csv) = table_three(&cells, &[10, 100]);
         assert!(
-            md.contains("| uce | all | 41.1 | — |") && !md.contains("ours"),
+            md.contains("| uce | all | 47.0 / 19.0 / 41.1 | — |") && !md.contains("ours"),
             "{md}"
         );
         assert_eq!(csv.lines().count(), 2);

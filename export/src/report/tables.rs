@@ -1,8 +1,8 @@
 //! The paper's tables of a grid of cells, each as Markdown and CSV: Table I (mIoU_b, mIoU_n,
 //! mIoU per method and shot count), Table II (per-class IoU of every method and shot count)
-//! and Table III (mIoU of the loss ablation's rows). Where a grid ran several seeds, a figure
-//! is the mean over them with the sample standard deviation (`mean ± std`), and the Markdown
-//! ends with the seeds it covers.
+//! and Table III (the loss ablation's rows with Table I's three measures). Where a grid ran
+//! several seeds, a figure is the mean over them with the sample standard deviation
+//! (`mean ± std`), and the Markdown ends with the seeds it covers.
 
 use std::fmt::Write as _;
 
@@ -15,15 +15,14 @@ pub const ABLATION: [&str; 6] = ["ce", "ce+kd", "ce+ukd", "uce+kd", "uce", "uce+
 /// Table I's three measures.
 const MEASURES: [fn(&Scores) -> f64; 3] = [|s| s.miou_base, |s| s.miou_novel, |s| s.miou];
 
+/// The CSV columns of Table I's three measures, each as mean and deviation.
+const MEASURE_COLUMNS: &str = "miou_base,miou_base_std,miou_novel,miou_novel_std,miou,miou_std";
+
 /// Table I as Markdown and CSV.
 pub fn table_one(cells: &[Cell], shots: &[usize]) -> (String, String) {
     let mut md = String::from("| method |");
-    let mut csv = String::from(
-        "method,shots,seeds,miou_base,miou_base_std,miou_novel,miou_novel_std,miou,miou_std,seconds\n",
-    );
-    for s in shots {
-        let _ = write!(md, " {s} shots: mIoU_b / mIoU_n / mIoU |");
-    }
+    let mut csv = format!("method,shots,seeds,{MEASURE_COLUMNS},seconds\n");
+    measure_headers(&mut md, shots);
     md.push_str("\n|---|");
     md.push_str(&"---:|".repeat(shots.len()));
     md.push('\n');
@@ -32,26 +31,40 @@ pub fn table_one(cells: &[Cell], shots: &[usize]) -> (String, String) {
         let _ = write!(md, "| {m} |");
         for &s in shots {
             let group = seeds_of(cells, m, s);
-            let spreads: Vec<Spread> = MEASURES
-                .iter()
-                .filter_map(|&value| Spread::over(&group, value))
-                .collect();
-            let [b, n, all] = spreads[..] else {
-                md.push_str(" — |");
-                continue;
-            };
-            let _ = write!(md, " {b} / {n} / {all}{} |", fewer_seeds(b, grid_seeds));
-            let seconds = group.iter().map(|c| c.seconds).sum::<f64>() / group.len() as f64;
-            let _ = writeln!(
-                csv,
-                "{m},{s},{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{seconds:.0}",
-                b.seeds, b.mean, b.std, n.mean, n.std, all.mean, all.std
-            );
+            if let Some(figures) = measures(&mut md, &group, grid_seeds) {
+                let seconds = group.iter().map(|c| c.seconds).sum::<f64>() / group.len() as f64;
+                let _ = writeln!(csv, "{m},{s},{figures},{seconds:.0}");
+            }
         }
         md.push('\n');
     }
     seeds_line(&mut md, cells, Figures::Spreads);
     (md, csv)
+}
+
+/// The Markdown header cells of a table with Table I's three measures at each shot count.
+fn measure_headers(md: &mut String, shots: &[usize]) {
+    for s in shots {
+        let _ = write!(md, " {s} shots: mIoU_b / mIoU_n / mIoU |");
+    }
+}
+
+/// Writes the Markdown cell of `group`'s three measures (` — ` when it has no cells) and
+/// returns their CSV fields: the seed count, then each measure's mean and deviation.
+fn measures(md: &mut String, group: &[&Cell], grid_seeds: usize) -> Option<String> {
+    let spreads: Vec<Spread> = MEASURES
+        .iter()
+        .filter_map(|&value| Spread::over(group, value))
+        .collect();
+    let [b, n, all] = spreads[..] else {
+        md.push_str(" — |");
+        return None;
+    };
+    let _ = write!(md, " {b} / {n} / {all}{} |", fewer_seeds(b, grid_seeds));
+    Some(format!(
+        "{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2}",
+        b.seeds, b.mean, b.std, n.mean, n.std, all.mean, all.std
+    ))
 }
 
 /// Table II (per-class IoU, the mean over seeds, of every method and shot count) as Markdown
@@ -112,17 +125,15 @@ pub fn table_two(cells: &[Cell]) -> (String, String) {
     (md, csv)
 }
 
-/// Table III (mIoU of the ablation rows present in `cells`, with what each row trains) as
-/// Markdown and CSV.
+/// Table III (the ablation rows present in `cells`, with what each row trains, and Table I's
+/// three measures, as the paper's table gives them) as Markdown and CSV.
 pub fn table_three(cells: &[Cell], shots: &[usize]) -> (String, String) {
     let mut md = String::from("| losses | trains |");
-    for s in shots {
-        let _ = write!(md, " mIoU at {s} shots |");
-    }
+    measure_headers(&mut md, shots);
     md.push_str("\n|---|---|");
     md.push_str(&"---:|".repeat(shots.len()));
     md.push('\n');
-    let mut csv = String::from("losses,trains,shots,seeds,miou,miou_std\n");
+    let mut csv = format!("losses,trains,shots,seeds,{MEASURE_COLUMNS}\n");
     let grid_seeds = all_seeds(cells).len();
     let mut any = false;
     for m in ABLATION {
@@ -136,16 +147,8 @@ pub fn table_three(cells: &[Cell], shots: &[usize]) -> (String, String) {
         any = true;
         let _ = write!(md, "| {m} | {trains} |");
         for &s in shots {
-            match Spread::over(&seeds_of(cells, m, s), |r| r.miou) {
-                Some(v) => {
-                    let _ = write!(md, " {v}{} |", fewer_seeds(v, grid_seeds));
-                    let _ = writeln!(
-                        csv,
-                        "{m},{trains},{s},{},{:.2},{:.2}",
-                        v.seeds, v.mean, v.std
-                    );
-                }
-                None => md.push_str(" — |"),
+            if let Some(figures) = measures(&mut md, &seeds_of(cells, m, s), grid_seeds) {
+                let _ = writeln!(csv, "{m},{trains},{s},{figures}");
             }
         }
         md.push('\n');
