@@ -95,6 +95,20 @@ pub enum ReproduceError {
         /// The seed the grid expects there.
         expected: u64,
     },
+    /// A finished cell in the output directory adapted another base than the grid's (the
+    /// path the cell records): its scores would be read back into tables of another model.
+    #[error(
+        "{run} adapted the base {found}, this grid adapts {expected}: name the base as the \
+         cell does, or give the grid another --out"
+    )]
+    Base {
+        /// The cell's run directory.
+        run: PathBuf,
+        /// The base its record names.
+        found: PathBuf,
+        /// The grid's base.
+        expected: PathBuf,
+    },
     /// A file could not be read or written.
     #[error(transparent)]
     File(#[from] CheckpointError),
@@ -156,7 +170,7 @@ fn finished_twin(out: &Path, method: Method, shots: usize, seed: u64) -> Option<
 }
 
 /// The cell of `method` at `shots` shots and `seed` read back from the finished run `run`,
-/// which must be of the grid's shot-label setting and of that seed.
+/// which must have adapted the grid's base, in the grid's shot-label setting, with that seed.
 fn read_cell(
     grid: &Grid<'_>,
     method: Method,
@@ -165,6 +179,13 @@ fn read_cell(
     run: &Path,
 ) -> Result<Cell, ReproduceError> {
     let record: FewShotRecord = read_toml(&run.join("fewshot.toml"))?;
+    if record.base_run != grid.base.path() {
+        return Err(ReproduceError::Base {
+            run: run.to_path_buf(),
+            found: record.base_run,
+            expected: grid.base.path().to_path_buf(),
+        });
+    }
     if record.config.shot_labels != grid.config.shot_labels {
         return Err(ReproduceError::ShotLabels {
             run: run.to_path_buf(),

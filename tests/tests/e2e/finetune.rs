@@ -389,8 +389,8 @@ fn the_backbone_trains_at_its_fraction_of_the_rate() {
     assert!(head <= 1e-6, "the novel head's step changed by {head}");
 }
 
-/// A grid resumes from its finished cells, but not into the other shot-label setting or
-/// another seed; a method that trains as another reads that method's cell.
+/// A grid resumes from its finished cells, but not into the other shot-label setting, another
+/// seed or another base; a method that trains as another reads that method's cell.
 #[test]
 fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed_and_shares_twin_cells() {
     let dir = tempfile::tempdir().unwrap();
@@ -458,6 +458,18 @@ fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed_and_shares_twin_ce
         "{err}"
     );
     assert!(err.to_string().contains("gfss-1-seed3"), "{err}");
+    let other_base = BaseSource::Run(dir.path().join("another-base"));
+    let err = reproduce(
+        &Grid {
+            base: &other_base,
+            ..grid(&novel)
+        },
+        &mut Recorder::default(),
+        &mut |_| {},
+    )
+    .unwrap_err();
+    assert!(matches!(err, ReproduceError::Base { .. }), "{err}");
+    assert!(err.to_string().contains("another-base"), "{err}");
     let cells = out.join("cells");
     std::fs::rename(cells.join("gfss-1-seed3"), cells.join("gfss-1-seed4")).unwrap();
     let other_seed = Grid {
