@@ -71,6 +71,7 @@ pub fn tiny_meta(id: &str, table: ClassTable) -> BundleMeta {
         normalization: Normalization {
             means: [10.0, 0.5, -0.2, -1.0, 0.3],
             stds: [8.0, 11.0, 9.0, 1.1, 0.2],
+            remission_reference: None,
         },
         classes: table,
         training: TrainingInfo {

@@ -54,19 +54,25 @@ pub enum NormalizationError {
 }
 
 /// The channel statistics of `frames` projected with `sensor`, using every `stride`-th
-/// frame (1 = all).
+/// frame (1 = all), of remission scaled per scan to `remission_reference` where that is set
+/// (which the result keeps).
 pub fn channel_statistics(
     sensor: &SensorConfig,
     frames: &[&Frame],
     stride: usize,
+    remission_reference: Option<f32>,
 ) -> Result<Normalization, NormalizationError> {
+    let raw = Normalization {
+        remission_reference,
+        ..Normalization::identity()
+    };
     let chosen: Vec<&Frame> = frames.iter().step_by(stride.max(1)).copied().collect();
     let moments = chosen
         .par_iter()
         .map_init(
             || {
                 (
-                    RangeProjector::new(sensor, Normalization::identity()),
+                    RangeProjector::new(sensor, raw),
                     ScanReader::new(),
                     Vec::<Point>::new(),
                 )
@@ -103,7 +109,7 @@ pub fn channel_statistics(
         });
     }
     let n = moments.pixels as f64;
-    let mut norm = Normalization::identity();
+    let mut norm = raw;
     for c in 0..CHANNELS {
         let mean = moments.sum[c] / n;
         let var = (moments.sum_sq[c] / n - mean * mean).max(0.0);

@@ -68,6 +68,11 @@ pub struct DataConfig {
     pub crop_width: usize,
     /// Every how many training frames one is read to compute channel statistics.
     pub stats_stride: usize,
+    /// Where set, each scan's remission is scaled so that its median is this value before
+    /// anything else ([`lidarseg_runtime::projection::remission`]); stored in the bundle,
+    /// which serves it the same way. Absent: remission as it comes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remission_reference: Option<f32>,
     /// Rare-class crops (`[data.focus]`); absent: every crop starts at a uniform column.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub focus: Option<FocusConfig>,
@@ -269,6 +274,9 @@ impl TrainConfig {
             focus.validate()?;
         }
         let o = &self.optim;
+        if let Some(r) = self.data.remission_reference {
+            check_positive("data.remission_reference", f64::from(r))?;
+        }
         check_positive("optim.lr", o.lr)?;
         check_positive("optim.lr_decay", o.lr_decay)?;
         check_power("loss.class_weight_power", self.loss.class_weight_power)?;

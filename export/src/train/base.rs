@@ -263,8 +263,12 @@ fn data_stats(
     if resume && stats_path.is_file() {
         return Ok(read_toml(&stats_path)?);
     }
-    let normalization =
-        channel_statistics(&prepared.sensor, train_frames, config.data.stats_stride)?;
+    let normalization = channel_statistics(
+        &prepared.sensor,
+        train_frames,
+        config.data.stats_stride,
+        config.data.remission_reference,
+    )?;
     let counts = dataset_stats(&prepared.dataset, &prepared.classes)?;
     let train_counts = counts
         .split(SplitName::Train)

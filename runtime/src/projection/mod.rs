@@ -23,6 +23,7 @@ use angle::atan2;
 
 pub mod angle;
 pub mod knn;
+pub mod remission;
 pub mod unprojection;
 
 /// Marks an empty pixel in [`RangeProjector::pixel_point`] and a skipped point in
@@ -43,6 +44,13 @@ pub struct Normalization {
     pub means: [f32; CHANNELS],
     /// Channel standard deviations (all positive).
     pub stds: [f32; CHANNELS],
+    /// Where set, each scan's remission is scaled so that the median over its image's
+    /// pixels is this value (in units of the sensor's `remission_scale`) before the mean and
+    /// std apply: a sensor calibrated otherwise, or a scan that is darker as a whole, gives the
+    /// network the same input ([`remission::scan_gain`]). Absent in bundles made before it
+    /// existed, which read remission as it comes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remission_reference: Option<f32>,
 }
 
 impl Normalization {
@@ -51,6 +59,7 @@ impl Normalization {
         Self {
             means: [0.0; CHANNELS],
             stds: [1.0; CHANNELS],
+            remission_reference: None,
         }
     }
 
@@ -59,11 +68,21 @@ impl Normalization {
         Self {
             means: [12.12, 10.88, 0.23, -1.04, 0.21],
             stds: [12.32, 11.47, 6.91, 0.86, 0.16],
+            remission_reference: None,
         }
     }
 
-    /// Checks that every mean is finite and every std positive and finite.
+    /// Checks that every mean is finite, every std positive and finite, and the remission
+    /// reference, where set, positive and finite.
     pub fn validate(&self) -> Result<(), crate::config::InvalidValue> {
+        if let Some(r) = self.remission_reference
+            && !(r.is_finite() && r > 0.0)
+        {
+            return Err(crate::config::InvalidValue::new(
+                "remission_reference",
+                format!("{r} must be a positive number"),
+            ));
+        }
         for c in 0..CHANNELS {
             if !self.means[c].is_finite() {
                 return Err(crate::config::InvalidValue::new(
@@ -501,9 +520,13 @@ impl RangeProjector {
 
     fn fill_channels(&self, points: &[Point], fork: &mut impl Fork, input: &mut [f32]) {
         let pixels = self.params.image.pixels();
+        let inv_scale = 1.0 / self.params.remission_scale;
+        let gain = self.norm.remission_reference.map_or(1.0, |reference| {
+            remission::scan_gain(&self.pixel_point, points, inv_scale, reference)
+        });
         let values = InputValues {
             norm: self.norm,
-            inv_scale: 1.0 / self.params.remission_scale,
+            inv_scale: inv_scale * gain,
             points,
         };
         let mid = pixels / 2;
@@ -682,6 +705,47 @@ mod tests {
         assert!((ch(4) - (0.5 - 0.21) / 0.16).abs() < 1e-6);
         let filled = proj.input().iter().filter(|v| **v != 0.0).count();
         assert_eq!(filled, 5);
+    }
+
+    #[test]
+    fn a_remission_reference_scales_each_scan_to_its_median() {
+        let norm = Normalization {
+            remission_reference: Some(0.25),
+            ..Normalization::identity()
+        };
+        let mut proj = RangeProjector::new(&sensor(64, 2048, 10), norm);
+        let scan = |gain: f32| {
+            [0.1f32, 0.2, 0.4]
+                .iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    let p = at(10.0 * i as f32, 0.0, 5.0 + i as f32);
+                    Point::new(p.x, p.y, p.z, r * gain)
+                })
+                .collect::<Vec<_>>()
+        };
+        let remission = |proj: &RangeProjector| {
+            let pixels = proj.image().pixels();
+            let pixel = proj.point_pixel()[2] as usize;
+            proj.input()[4 * pixels + pixel]
+        };
+        proj.project(&scan(1.0)).unwrap();
+        let plain = remission(&proj);
+        assert!((plain - 0.4 * 0.25 / 0.2).abs() < 1e-3, "{plain}");
+        proj.project(&scan(2.0)).unwrap();
+        assert!((remission(&proj) - plain).abs() < 2e-3);
+    }
+
+    #[test]
+    fn a_remission_reference_must_be_positive() {
+        for bad in [0.0, -0.2, f32::NAN, f32::INFINITY] {
+            let norm = Normalization {
+                remission_reference: Some(bad),
+                ..Normalization::identity()
+            };
+            let err = norm.validate().unwrap_err();
+            assert_eq!(err.key, "remission_reference");
+        }
     }
 
     #[test]

@@ -60,6 +60,10 @@ fn print_manifest(m: &Manifest) {
     println!("input        channels {:?}", m.input.channels);
     println!("             means {:?}", n.means);
     println!("             stds  {:?}", n.stds);
+    match n.remission_reference {
+        Some(r) => println!("             remission scaled per scan to a median of {r}"),
+        None => println!("             remission as it comes"),
+    }
     let mut flops = m.head.flops;
     if let Some(backbone) = &m.backbone {
         println!("network      {}", network_line(backbone));
