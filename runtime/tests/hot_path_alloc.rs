@@ -55,17 +55,21 @@ fn scan(n: usize) -> Vec<Point> {
         .collect()
 }
 
-/// On one network thread and on two (the served default, `configs/runtime.toml`).
+/// On one network thread and on two (the served default, `configs/runtime.toml`), for the
+/// default bundle and for the one that scales each scan's remission to its median (the
+/// projector's histogram pass).
 #[test]
 fn a_hundred_scans_allocate_only_inside_tract() {
-    for threads in [1, 2] {
-        hundred_scans(threads);
+    for bundle in ["synth-base", "synth-base-median"] {
+        for threads in [1, 2] {
+            hundred_scans(bundle, threads);
+        }
     }
 }
 
-fn hundred_scans(threads: usize) {
+fn hundred_scans(name: &str, threads: usize) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let bundle = root.join("configs/bundles/synth-base");
+    let bundle = root.join("configs/bundles").join(name);
     let classes = DatasetClasses::load(&root.join("configs/semantic-kitti.toml")).unwrap();
     let knn = KnnRefiner::new(KnnConfig::default()).unwrap();
     let mut segmenter = Segmenter::new(
@@ -110,11 +114,11 @@ fn hundred_scans(threads: usize) {
     }
     let in_tract = allocations() - before;
     println!(
-        "{threads} network thread(s), {runs} scans: {in_process} allocations through the segmenter, {in_tract} in tract's runs alone ({} per run)",
+        "{name}, {threads} network thread(s), {runs} scans: {in_process} allocations through the segmenter, {in_tract} in tract's runs alone ({} per run)",
         in_tract / runs
     );
     assert_eq!(
         in_process, in_tract,
-        "our code allocated on the hot path ({threads} network threads)"
+        "our code allocated on the hot path ({name}, {threads} network threads)"
     );
 }
