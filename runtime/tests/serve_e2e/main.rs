@@ -372,12 +372,18 @@ fn overload_keeps_only_the_newest_scan_waiting() {
 
     let period = processing_period(&mut sender, &receiver, &points);
 
-    // Publish three times faster than that.
+    // Publish eight times faster than that, on a fixed schedule: this process shares the two
+    // cores with the runtime, so a wait or a send may overrun, and the schedule does not let the
+    // overruns add up. The period is measured while the other tests of this binary may share the
+    // cores too, so the engine can run faster during the burst than while measured; at 8x it is
+    // still overloaded by far (at 3x, paced from each send, it was not always: CI once saw 9
+    // drops of 30).
     let sent = 30u64;
+    let start = std::time::Instant::now();
     let first = sender.send(&points, 1).unwrap().sequence;
     let mut labelled = Vec::new();
-    for _ in 1..sent {
-        let due = std::time::Instant::now() + period / 3;
+    for k in 1..sent {
+        let due = start + period * u32::try_from(k).unwrap() / 8;
         loop {
             let left = due.saturating_duration_since(std::time::Instant::now());
             if left < Duration::from_millis(1) {
@@ -389,6 +395,7 @@ fn overload_keeps_only_the_newest_scan_waiting() {
         }
         sender.send(&points, 1).unwrap();
     }
+    let burst = start.elapsed();
     while let Some(l) = receiver.receive(Duration::from_secs(3)).unwrap() {
         labelled.push(*l.user_header());
     }
@@ -399,10 +406,11 @@ fn overload_keeps_only_the_newest_scan_waiting() {
         sent,
         "every scan is labelled or a counted drop"
     );
-    // At 3x the engine's rate about two thirds are overwritten; ask for a third.
+    // At 8x the engine's rate about seven eighths are overwritten; ask for a third, which holds
+    // until the engine runs five times faster than measured.
     assert!(
         dropped * 3 >= sent,
-        "at 3x the engine's rate scans must be dropped, not queued: {dropped} of {sent}"
+        "at 8x the engine's measured rate scans must be dropped, not queued: {dropped} of {sent}"
     );
     // Only the newest scan waits: none is older at processing start than one processing
     // period (plus a quarter for the wake-up and the sender's own pacing).
@@ -420,7 +428,7 @@ fn overload_keeps_only_the_newest_scan_waiting() {
         );
     }
     println!(
-        "overload: period {period:?}, {} of {sent} labelled, {dropped} dropped",
+        "overload: period {period:?}, {sent} sent in {burst:?}, {} labelled, {dropped} dropped",
         ours.len()
     );
 }
