@@ -28,8 +28,8 @@ pub struct EvalArgs {
     predictions: Option<PathBuf>,
     /// Also score the model on perturbed scans, one evaluation per perturbation, beside the
     /// unperturbed one: `NAME=VALUE` items (remission-gain, remission-constant,
-    /// remission-noise, beam-dropout, range-noise, ring-elevation), comma separated;
-    /// `remission` and `sensor` stand for the standard sets.
+    /// remission-noise, remission-dark, beam-dropout, range-noise, ring-elevation), comma
+    /// separated; `remission` and `sensor` stand for the standard sets.
     #[arg(long, value_delimiter = ',')]
     perturb: Vec<String>,
     /// Where to write the scores as JSON (default for a run: RUN/eval-SPLIT.json, or

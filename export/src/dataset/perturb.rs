@@ -1,6 +1,6 @@
 //! Perturbations of a scan before it is labelled, to measure what a model leans on without
 //! real labels: a model that reads the class from remission collapses when a real sensor's
-//! remission is scaled, flattened or noisy; one that needs every ring breaks when beams drop
+//! remission is scaled, flattened, noisy or missing in places; one that needs every ring breaks when beams drop
 //! out or sit at other elevations than the sensor it was trained on.
 //!
 //! Each perturbation is drawn from a key (the frame's), so a score under perturbation is
@@ -16,6 +16,7 @@ use lidarseg_runtime::Point;
 use lidarseg_runtime::projection::ProjectionParams;
 use lidarseg_runtime::scan::sensor::SensorConfig;
 
+use crate::dataset::remission::darken_runs;
 use crate::seed::{combine, mix};
 use crate::synth::rng::normal;
 
@@ -29,6 +30,9 @@ pub enum Perturbation {
     RemissionConstant(f32),
     /// Gaussian noise of this standard deviation added to every remission.
     RemissionNoise(f32),
+    /// This share of the points, in runs along the scan, without remission (zero), as dark
+    /// surfaces and far returns give a real sensor ([`darken_runs`]).
+    RemissionDark(f32),
     /// Each ring (a row of the sensor's range image, a beam where rows and beams match) lost
     /// with this probability, all its points removed.
     BeamDropout(f32),
@@ -40,10 +44,11 @@ pub enum Perturbation {
 }
 
 /// The command-line names, in [`Perturbation`]'s order.
-const NAMES: [&str; 6] = [
+const NAMES: [&str; 7] = [
     "remission-gain",
     "remission-constant",
     "remission-noise",
+    "remission-dark",
     "beam-dropout",
     "range-noise",
     "ring-elevation",
@@ -67,6 +72,7 @@ impl Perturbation {
             Self::RemissionGain(2.0),
             Self::RemissionConstant(0.22),
             Self::RemissionNoise(0.1),
+            Self::RemissionDark(0.2),
         ]
     }
 
@@ -84,9 +90,10 @@ impl Perturbation {
             Self::RemissionGain(v) => (NAMES[0], v),
             Self::RemissionConstant(v) => (NAMES[1], v),
             Self::RemissionNoise(v) => (NAMES[2], v),
-            Self::BeamDropout(v) => (NAMES[3], v),
-            Self::RangeNoise(v) => (NAMES[4], v),
-            Self::RingElevation(v) => (NAMES[5], v),
+            Self::RemissionDark(v) => (NAMES[3], v),
+            Self::BeamDropout(v) => (NAMES[4], v),
+            Self::RangeNoise(v) => (NAMES[5], v),
+            Self::RingElevation(v) => (NAMES[6], v),
         }
     }
 
@@ -121,6 +128,7 @@ impl Perturbation {
                     p.remission = (p.remission + sd * scale * normal(&mut rng)).clamp(0.0, scale);
                 }
             }
+            Self::RemissionDark(share) => darken_runs(&mut rng, points, f64::from(share)),
             Self::RangeNoise(sd) => {
                 for p in points.iter_mut() {
                     let r = p.range();
@@ -211,6 +219,7 @@ impl FromStr for Perturbation {
             "remission-gain" => Ok(Self::RemissionGain(v)),
             "remission-constant" => Ok(Self::RemissionConstant(share(v)?)),
             "remission-noise" => Ok(Self::RemissionNoise(v)),
+            "remission-dark" => Ok(Self::RemissionDark(share(v)?)),
             "beam-dropout" => Ok(Self::BeamDropout(share(v)?)),
             "range-noise" => Ok(Self::RangeNoise(v)),
             "ring-elevation" => Ok(Self::RingElevation(v)),
@@ -304,6 +313,7 @@ mod tests {
             Perturbation::RemissionGain(5.0),
             Perturbation::RemissionNoise(0.5),
             Perturbation::RemissionConstant(0.22),
+            Perturbation::RemissionDark(0.5),
         ] {
             let (mut out, mut t) = (points.clone(), train.clone());
             p.apply(&sensor, 1, &mut out, &mut t);

@@ -1,8 +1,9 @@
 //! Remission randomisation for training: a model that reads the class from remission is blind
 //! on a real sensor, whose surfaces of one class span a wide range of remission and whose
 //! calibration differs from the simulator's. Each augmented scan gets a random gain and gamma,
-//! each class in it its own factor, per-point noise, and sometimes no remission at all (a
-//! constant), so that geometry has to carry the decision.
+//! each class in it its own factor, per-point noise, runs of points without remission (dark
+//! surfaces, far returns), and sometimes no remission at all (a constant), so that geometry has
+//! to carry the decision.
 
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -33,6 +34,11 @@ pub struct RemissionAugment {
     pub constant_probability: f64,
     /// Largest constant.
     pub constant_max: f32,
+    /// Largest share of a scan's points whose remission is zeroed in runs along the scan
+    /// ([`darken_runs`]); the share is drawn uniformly in `[0, dark_max]` for each randomised
+    /// scan that keeps its remission. Absent (0) in configs written before it existed.
+    #[serde(default)]
+    pub dark_max: f32,
 }
 
 impl RemissionAugment {
@@ -48,6 +54,12 @@ impl RemissionAugment {
             if !(0.0..=1.0).contains(&p) {
                 return Err(InvalidValue::new(key, format!("{p} must lie in [0, 1]")));
             }
+        }
+        if !(0.0..=1.0).contains(&self.dark_max) {
+            return Err(InvalidValue::new(
+                "augment.remission.dark_max",
+                format!("{} is a share and must lie in [0, 1]", self.dark_max),
+            ));
         }
         for (key, v) in [
             ("augment.remission.gain_log2_max", self.gain_log2_max),
@@ -94,6 +106,40 @@ impl RemissionAugment {
             let r = p.remission.clamp(0.0, 1.0).powf(gamma) * gain * class_gain[usize::from(label)];
             p.remission = (r + noise).clamp(0.0, 1.0);
         }
+        if self.dark_max > 0.0 {
+            let share = rng.random_range(0.0..=f64::from(self.dark_max));
+            darken_runs(rng, points, share);
+        }
+    }
+}
+
+/// The mean length, in points along the scan, of a run of [`darken_runs`].
+pub const DARK_RUN_POINTS: f64 = 10.0;
+
+/// Zeroes the remission of runs of consecutive points, `share` of them on average, in runs of
+/// [`DARK_RUN_POINTS`] on average: a real sensor returns no remission from dark surfaces and
+/// from far away, in stretches along its scan lines (scans store points in scan order). The
+/// real KITTI scan of `shared/data/real` has 19.8% of its points below 0.01, a dark point
+/// followed by another 90% of the time; the simulator's scans 1.4%. Draws nothing for a share
+/// of 0; a share of 1 zeroes every point.
+pub fn darken_runs<R: rand::Rng>(rng: &mut R, points: &mut [Point], share: f64) {
+    if share <= 0.0 {
+        return;
+    }
+    if share >= 1.0 {
+        points.iter_mut().for_each(|p| p.remission = 0.0);
+        return;
+    }
+    // A two-state chain whose dark state holds `share` of the points: it leaves a run with
+    // probability `exit` and enters one with `enter`, share = enter / (enter + exit).
+    let exit = (1.0 / DARK_RUN_POINTS).min((1.0 - share) / share);
+    let enter = share * exit / (1.0 - share);
+    let mut dark = rng.random_bool(share);
+    for p in points.iter_mut() {
+        if dark {
+            p.remission = 0.0;
+        }
+        dark = rng.random_bool(if dark { 1.0 - exit } else { enter });
     }
 }
 
@@ -120,6 +166,7 @@ mod tests {
             noise: 0.03,
             constant_probability: 0.0,
             constant_max: 0.6,
+            dark_max: 0.3,
         }
     }
 
@@ -187,6 +234,38 @@ mod tests {
         let c = out[0].remission;
         assert!((0.0..=0.6).contains(&c));
         assert!(out.iter().all(|p| p.remission == c));
+    }
+
+    #[test]
+    fn dark_runs_take_their_share_in_runs_of_their_length() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        for share in [0.05, 0.2, 0.5, 0.95] {
+            let mut points = vec![Point::new(1.0, 0.0, 0.0, 0.5); 200_000];
+            darken_runs(&mut rng, &mut points, share);
+            let dark: Vec<bool> = points.iter().map(|p| p.remission == 0.0).collect();
+            let n = dark.iter().filter(|&&d| d).count();
+            let runs = dark.windows(2).filter(|w| w[1] && !w[0]).count().max(1);
+            let got = n as f64 / points.len() as f64;
+            assert!((got - share).abs() < 0.02, "share {share}: {got}");
+            let run = n as f64 / runs as f64;
+            let expected = DARK_RUN_POINTS.max(share / (1.0 - share));
+            assert!(
+                (run / expected - 1.0).abs() < 0.1,
+                "share {share}: runs of {run}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_dark_share_outside_zero_to_one_is_refused_with_its_key() {
+        let cfg = RemissionAugment {
+            dark_max: 1.5,
+            ..strong()
+        };
+        assert_eq!(
+            cfg.validate().unwrap_err().key,
+            "augment.remission.dark_max"
+        );
     }
 
     #[test]
