@@ -1,7 +1,7 @@
 //! Perturbations of a scan before it is labelled, to measure what a model leans on without
 //! real labels: a model that reads the class from remission collapses when a real sensor's
-//! remission is scaled, flattened, noisy or missing in places; one that needs every ring breaks when beams drop
-//! out or sit at other elevations than the sensor it was trained on.
+//! remission is scaled, flattened, noisy or missing in places; one that needs every ring
+//! breaks when beams drop out or sit at other elevations than the sensor it was trained on.
 //!
 //! Each perturbation is drawn from a key (the frame's), so a score under perturbation is
 //! reproducible, and is written `name=value` on the command line (`eval --perturb`).

@@ -42,7 +42,8 @@ pub struct RemissionAugment {
 }
 
 impl RemissionAugment {
-    /// Checks probabilities lie in [0, 1] and the strengths are finite and non-negative.
+    /// Checks probabilities and the dark share lie in [0, 1] and the strengths are finite and
+    /// non-negative.
     pub fn validate(&self) -> Result<(), InvalidValue> {
         for (key, p) in [
             ("augment.remission.probability", self.probability),
@@ -50,16 +51,11 @@ impl RemissionAugment {
                 "augment.remission.constant_probability",
                 self.constant_probability,
             ),
+            ("augment.remission.dark_max", f64::from(self.dark_max)),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return Err(InvalidValue::new(key, format!("{p} must lie in [0, 1]")));
             }
-        }
-        if !(0.0..=1.0).contains(&self.dark_max) {
-            return Err(InvalidValue::new(
-                "augment.remission.dark_max",
-                format!("{} is a share and must lie in [0, 1]", self.dark_max),
-            ));
         }
         for (key, v) in [
             ("augment.remission.gain_log2_max", self.gain_log2_max),

@@ -379,7 +379,7 @@ fn overload_keeps_only_the_newest_scan_waiting() {
     // still overloaded by far (at 3x, paced from each send, it was not always: CI once saw 9
     // drops of 30).
     let sent = 30u64;
-    let start = std::time::Instant::now();
+    let start = Instant::now();
     let first = sender.send(&points, 1).unwrap().sequence;
     let mut labelled = Vec::new();
     for k in 1..sent {
