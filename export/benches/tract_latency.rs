@@ -14,7 +14,7 @@ use burn::tensor::Device;
 use lidarseg_export::model::{ModelConfig, SegmentationModel, stage_costs};
 use lidarseg_export::onnx::graph::encode;
 use lidarseg_export::onnx::model::{TailLayout, backbone_graph, head_graph};
-use lidarseg_runtime::engine::network::{Network, profile_pair};
+use lidarseg_runtime::engine::network::{Network, by_operator, profile_pair};
 use tract_onnx::prelude::*;
 
 const HEIGHT: usize = 64;
@@ -120,7 +120,7 @@ fn time_model(
             "  backbone + head median {t50:7.1} ms  p90 {t90:7.1}  max {tmax:7.1}  ({:.1} GFLOP/s)",
             gflop / (t50 / 1e3)
         );
-        let ops = profile_pair(&mut b, &mut h, input.clone().into())?;
+        let ops = by_operator(&profile_pair(&mut b, &mut h, input.clone().into())?);
         let line: Vec<String> = ops.iter().take(8).map(ToString::to_string).collect();
         println!("  per op (ms): {}", line.join(", "));
     }

@@ -3,7 +3,8 @@
 //! `compare_onnxruntime.sh`, which times the same ONNX files in onnxruntime right after.
 //!
 //! `cargo bench --workspace --bench networks -- [BUNDLE] [THREADS] [RUNS]`; prints the medians,
-//! then where one profiled run's time went per tract operator.
+//! then where one profiled run's time went per tract operator, and its slowest nodes with the
+//! kernels tract chose for them.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -11,7 +12,7 @@ use std::time::{Duration, Instant};
 use tract_onnx::prelude::*;
 
 use lidarseg_runtime::engine::load::open_full;
-use lidarseg_runtime::engine::network::profile_pair;
+use lidarseg_runtime::engine::network::{by_operator, profile_pair};
 use lidarseg_runtime::projection::{CHANNELS, RangeProjector};
 use lidarseg_runtime::tools::street::street_scan;
 
@@ -63,15 +64,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         median_ms(head),
         median_ms(total)
     );
-    let ops = profile_pair(
+    let mut nodes = profile_pair(
         &mut loaded.backbone,
         &mut loaded.head,
         TValue::from_const(input),
     )?;
-    let line: Vec<String> = ops.iter().take(10).map(ToString::to_string).collect();
+    let line: Vec<String> = by_operator(&nodes)
+        .iter()
+        .take(10)
+        .map(ToString::to_string)
+        .collect();
     println!(
         "tract        per op (ms, one profiled run): {}",
         line.join(", ")
     );
+    nodes.sort_by_key(|n| std::cmp::Reverse(n.time));
+    println!("tract        slowest nodes (same run):");
+    for n in nodes.iter().take(8) {
+        println!("  {n}");
+    }
     Ok(())
 }

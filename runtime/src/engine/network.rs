@@ -188,11 +188,11 @@ impl Network {
         })
     }
 
-    /// Runs the network once on `input`, timing every node, and returns the time spent per
-    /// operator kind (tract's op name, e.g. `Conv`/`OptMatMul`, `LeakyRelu`), largest first.
-    /// For finding where a model's latency goes; the serving path uses [`run`](Self::run).
-    pub fn profile(&mut self, input: TValue) -> Result<Vec<OpTime>, NetworkError> {
-        let mut times: Vec<OpTime> = Vec::new();
+    /// Runs the network once on `input`, timing every node, and returns each node's time in
+    /// plan order, with the kernel tract chose for it. For finding where a model's latency
+    /// goes ([`by_operator`] sums it per operator); the serving path uses [`run`](Self::run).
+    pub fn profile(&mut self, input: TValue) -> Result<Vec<NodeTime>, NetworkError> {
+        let mut times: Vec<NodeTime> = Vec::new();
         let timed = |ctx: &tract_onnx::tract_core::plan::EvalContext<'_>,
                      state: Option<&mut (dyn tract_onnx::tract_core::ops::OpState + 'static)>,
                      node: &TypedNode,
@@ -200,19 +200,13 @@ impl Network {
          -> TractResult<TVec<TValue>> {
             let started = Instant::now();
             let out = tract_onnx::tract_core::plan::eval(ctx, state, node, inputs)?;
-            let spent = started.elapsed();
-            let op = node.op().name();
-            match times.iter_mut().find(|t| t.op == op) {
-                Some(t) => {
-                    t.time += spent;
-                    t.nodes += 1;
-                }
-                None => times.push(OpTime {
-                    op: op.to_string(),
-                    time: spent,
-                    nodes: 1,
-                }),
-            }
+            let time = started.elapsed();
+            times.push(NodeTime {
+                node: node.name.clone(),
+                op: node.op().name().to_string(),
+                detail: node.op().info()?.join("; "),
+                time,
+            });
             Ok(out)
         };
         self.state
@@ -221,26 +215,73 @@ impl Network {
                 file: self.file.clone(),
                 reason: format!("{e:#}"),
             })?;
-        times.sort_by_key(|t| std::cmp::Reverse(t.time));
         Ok(times)
     }
 }
 
-/// The time per operator kind of one run of `backbone` then `head` on `input` (the backbone
-/// runs once more first, for the head's input), largest first: where a bundle's latency goes.
+/// Every node's time in one run of `backbone` then `head` on `input` (the backbone runs once
+/// more first, for the head's input), the backbone's nodes first: where a bundle's latency
+/// goes.
 pub fn profile_pair(
     backbone: &mut Network,
     head: &mut Network,
     input: TValue,
-) -> Result<Vec<OpTime>, NetworkError> {
+) -> Result<Vec<NodeTime>, NetworkError> {
     let features = backbone.run(input.clone())?;
-    let mut ops = backbone.profile(input)?;
-    ops.extend(head.profile(features)?);
-    ops.sort_by_key(|o| std::cmp::Reverse(o.time));
-    Ok(ops)
+    let mut nodes = backbone.profile(input)?;
+    nodes.extend(head.profile(features)?);
+    Ok(nodes)
 }
 
-/// Time spent in one operator kind during [`Network::profile`].
+/// The time of one node in [`Network::profile`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeTime {
+    /// The node's name in tract's optimised plan (derived from the ONNX node's).
+    pub node: String,
+    /// tract's name of the operator, e.g. `OptMatMul`, `NearestUpsample`.
+    pub op: String,
+    /// tract's description of the node: for a matrix product its shape and kernel
+    /// (`Mult: m:16 k:144 n:16384 with [avx512_mmm_f32_16x12]`).
+    pub detail: String,
+    /// Its run time.
+    pub time: Duration,
+}
+
+impl std::fmt::Display for NodeTime {
+    /// `0.71 ms OptMatMul encoder1.conv_b.leakyrelu_83 (...)`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:.2} ms {} {} ({})",
+            self.time.as_secs_f64() * 1e3,
+            self.op,
+            self.node,
+            self.detail
+        )
+    }
+}
+
+/// `nodes`' time summed per operator kind, largest first.
+pub fn by_operator(nodes: &[NodeTime]) -> Vec<OpTime> {
+    let mut ops: Vec<OpTime> = Vec::new();
+    for n in nodes {
+        match ops.iter_mut().find(|o| o.op == n.op) {
+            Some(o) => {
+                o.time += n.time;
+                o.nodes += 1;
+            }
+            None => ops.push(OpTime {
+                op: n.op.clone(),
+                time: n.time,
+                nodes: 1,
+            }),
+        }
+    }
+    ops.sort_by_key(|o| std::cmp::Reverse(o.time));
+    ops
+}
+
+/// Time spent in one operator kind over a profile's nodes ([`by_operator`]).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct OpTime {
     /// tract's name of the operator.
@@ -261,5 +302,36 @@ impl std::fmt::Display for OpTime {
             self.nodes,
             self.time.as_secs_f64() * 1e3
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn node(op: &str, ms: u64) -> NodeTime {
+        NodeTime {
+            node: format!("{op}_{ms}"),
+            op: op.to_string(),
+            detail: String::new(),
+            time: Duration::from_millis(ms),
+        }
+    }
+
+    #[test]
+    fn by_operator_sums_each_kind_and_puts_the_largest_first() {
+        let nodes = [
+            node("Pad", 1),
+            node("OptMatMul", 3),
+            node("Pad", 4),
+            node("OptMatMul", 1),
+            node("OptMatMul", 2),
+        ];
+        let ops = by_operator(&nodes);
+        let summary: Vec<(&str, u128, usize)> = ops
+            .iter()
+            .map(|o| (o.op.as_str(), o.time.as_millis(), o.nodes))
+            .collect();
+        assert_eq!(summary, [("OptMatMul", 6, 3), ("Pad", 5, 2)]);
     }
 }
