@@ -109,6 +109,11 @@ pub struct FewShotRecord {
     /// are written in it, so that a head adapted on a frozen backbone names the served one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub backbone_layout: Option<TailLayout>,
+    /// For a bundle base, its backbone id (the sha256 of its backbone file): a grid reads a
+    /// cell back only while its base bundle still holds this backbone, also when a new
+    /// bundle was written at the same path.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base_backbone: Option<String>,
 }
 
 /// The scans an adaptation learns from.
@@ -353,6 +358,10 @@ fn write_run_files(
             config: job.config.clone(),
             class_weights: class_weights.to_vec(),
             backbone_layout: base.bundle.as_ref().map(|_| base.tail_layout),
+            base_backbone: base
+                .bundle
+                .as_ref()
+                .map(|b| b.manifest.bundle.backbone_id.clone()),
         },
     )
 }

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use lidarseg_runtime::bundle::manifest::ShotLabels;
+use lidarseg_runtime::bundle::verify::{BundleError, parse_manifest};
 
 use super::base::BaseSource;
 use super::config::FewShotConfig;
@@ -109,6 +110,27 @@ pub enum ReproduceError {
         /// The grid's base.
         expected: PathBuf,
     },
+    /// A finished cell in the output directory adapted another backbone than the one the
+    /// grid's base bundle holds now (a new bundle written where the cell's base was): its
+    /// scores are of the old bundle.
+    #[error(
+        "{run} adapted the backbone {}, {base} holds the backbone {expected}: the bundle \
+         changed since the cell ran; give the grid another --out",
+        .found.as_deref().unwrap_or("that its record does not name")
+    )]
+    Backbone {
+        /// The cell's run directory.
+        run: PathBuf,
+        /// The backbone id its record holds, if any.
+        found: Option<String>,
+        /// The grid's base bundle.
+        base: PathBuf,
+        /// That bundle's backbone id.
+        expected: String,
+    },
+    /// The grid's base bundle's manifest could not be read.
+    #[error(transparent)]
+    Manifest(#[from] BundleError),
     /// A file could not be read or written.
     #[error(transparent)]
     File(#[from] CheckpointError),
@@ -123,6 +145,7 @@ pub fn reproduce(
     observer: &mut dyn TrainObserver,
     on_cell: &mut dyn FnMut(&Cell),
 ) -> Result<Vec<Cell>, ReproduceError> {
+    let backbone = base_backbone(grid.base)?;
     let mut cells = Vec::new();
     for &seed in &grid.seeds {
         for method in &grid.methods {
@@ -132,7 +155,7 @@ pub fn reproduce(
                     continue;
                 }
                 let cell = match finished {
-                    Some(run) => read_cell(grid, *method, shots, seed, &run)?,
+                    Some(run) => read_cell(grid, backbone.as_deref(), *method, shots, seed, &run)?,
                     None => {
                         let run = cell_dir(grid.out, method.name, shots, seed);
                         train_cell(grid, *method, shots, seed, &run, observer)?
@@ -169,10 +192,22 @@ fn finished_twin(out: &Path, method: Method, shots: usize, seed: u64) -> Option<
         .find(|run| finished_eval(run).is_file())
 }
 
+/// The backbone id of `base` when it is a bundle (its manifest's), which each cell records.
+fn base_backbone(base: &BaseSource) -> Result<Option<String>, ReproduceError> {
+    let BaseSource::Bundle { dir, .. } = base else {
+        return Ok(None);
+    };
+    let path = dir.join("manifest.toml");
+    let text = std::fs::read_to_string(&path).map_err(|e| file_error(&path, e))?;
+    Ok(Some(parse_manifest(dir, &text)?.bundle.backbone_id))
+}
+
 /// The cell of `method` at `shots` shots and `seed` read back from the finished run `run`,
-/// which must have adapted the grid's base, in the grid's shot-label setting, with that seed.
+/// which must have adapted the grid's base (at its path, and the backbone it holds now:
+/// `backbone` for a bundle), in the grid's shot-label setting, with that seed.
 fn read_cell(
     grid: &Grid<'_>,
+    backbone: Option<&str>,
     method: Method,
     shots: usize,
     seed: u64,
@@ -184,6 +219,16 @@ fn read_cell(
             run: run.to_path_buf(),
             found: record.base_run,
             expected: grid.base.path().to_path_buf(),
+        });
+    }
+    if let Some(expected) = backbone
+        && record.base_backbone.as_deref() != Some(expected)
+    {
+        return Err(ReproduceError::Backbone {
+            run: run.to_path_buf(),
+            found: record.base_backbone,
+            base: grid.base.path().to_path_buf(),
+            expected: expected.to_string(),
         });
     }
     if record.config.shot_labels != grid.config.shot_labels {

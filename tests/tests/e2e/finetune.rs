@@ -390,7 +390,8 @@ fn the_backbone_trains_at_its_fraction_of_the_rate() {
 }
 
 /// A grid resumes from its finished cells, but not into the other shot-label setting, another
-/// seed or another base; a method that trains as another reads that method's cell.
+/// seed, another base or another bundle at the base's path; a method that trains as another
+/// reads that method's cell.
 #[test]
 fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed_and_shares_twin_cells() {
     let dir = tempfile::tempdir().unwrap();
@@ -470,6 +471,30 @@ fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed_and_shares_twin_ce
     .unwrap_err();
     assert!(matches!(err, ReproduceError::Base { .. }), "{err}");
     assert!(err.to_string().contains("another-base"), "{err}");
+    // A cell of another bundle once written at the base's path, and one whose record predates
+    // the backbone id, are not read back as the bundle there now.
+    let record = out.join("cells/gfss-1-seed3/fewshot.toml");
+    let text = std::fs::read_to_string(&record).unwrap();
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("base_backbone = "))
+        .expect("the record names the base's backbone")
+        .to_string();
+    let older = format!("base_backbone = \"{}\"", "0".repeat(64));
+    for (replacement, found) in [(older.as_str(), Some("0".repeat(64))), ("", None)] {
+        std::fs::write(&record, text.replace(&line, replacement)).unwrap();
+        let err = reproduce(&grid(&novel), &mut Recorder::default(), &mut |_| {}).unwrap_err();
+        match &err {
+            ReproduceError::Backbone {
+                found: f, expected, ..
+            } => {
+                assert_eq!(f, &found, "{err}");
+                assert!(line.contains(expected.as_str()), "{err}");
+            }
+            other => panic!("expected a backbone refusal, got {other}"),
+        }
+    }
+    std::fs::write(&record, &text).unwrap();
     let cells = out.join("cells");
     std::fs::rename(cells.join("gfss-1-seed3"), cells.join("gfss-1-seed4")).unwrap();
     let other_seed = Grid {
