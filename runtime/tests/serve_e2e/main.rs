@@ -150,10 +150,19 @@ fn a_real_runtime_process_serves_labels_over_shared_memory() {
         engine.process(&points, &mut want).unwrap();
         assert_eq!(labels, want, "scan {seed}");
     }
-    let classes = receiver
-        .classes()
-        .unwrap()
-        .expect("the class table is published");
+    // The receiver joined after the runtime published its table: it arrives with the
+    // runtime's next connection update (every 500 ms tick), which five fast scans may precede.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let classes = loop {
+        if let Some(table) = receiver.classes().unwrap() {
+            break table;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no class table published within 5 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
     assert_eq!(classes.count, 16);
 
     // Malformed scans: error-flagged labels, and the runtime keeps serving.
