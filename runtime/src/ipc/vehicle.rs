@@ -17,6 +17,9 @@ use crate::scan::point::Point;
 use super::services::{self, IpcError, ServiceNames, now_ns, port_error};
 use super::wire::{ClassesMessage, LabelsHeader, ScanHeader};
 
+/// How often [`LabelsReceiver::wait_for_classes`] looks for the class table.
+const CLASSES_POLL: Duration = Duration::from_millis(20);
+
 /// Why a scan could not be sent or labels not received.
 #[derive(Debug, thiserror::Error)]
 pub enum VehicleError {
@@ -197,5 +200,24 @@ impl LabelsReceiver {
             latest = Some(*s.payload());
         }
         Ok(latest)
+    }
+
+    /// The latest class table, waiting up to `timeout` for one; `None` if none arrived. A
+    /// receiver that joins after the runtime published its table gets it at the runtime's next
+    /// connection update (its housekeeping tick, every 500 ms), not at once.
+    pub fn wait_for_classes(
+        &self,
+        timeout: Duration,
+    ) -> Result<Option<ClassesMessage>, VehicleError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(table) = self.classes()? {
+                return Ok(Some(table));
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+            std::thread::sleep(CLASSES_POLL);
+        }
     }
 }

@@ -152,17 +152,10 @@ fn a_real_runtime_process_serves_labels_over_shared_memory() {
     }
     // The receiver joined after the runtime published its table: it arrives with the
     // runtime's next connection update (every 500 ms tick), which five fast scans may precede.
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let classes = loop {
-        if let Some(table) = receiver.classes().unwrap() {
-            break table;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "no class table published within 5 s"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let classes = receiver
+        .wait_for_classes(Duration::from_secs(5))
+        .unwrap()
+        .expect("a class table published within 5 s");
     assert_eq!(classes.count, 16);
 
     // Malformed scans: error-flagged labels, and the runtime keeps serving.

@@ -304,17 +304,10 @@ fn bundles_swap_live_without_losing_a_scan_and_refusals_keep_the_model() {
     assert_eq!(status.swaps, 3);
     // A late joiner gets the table once the runtime updates its connections (each tick).
     let late = LabelsReceiver::new(&names, "swap-classes").unwrap();
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let table = loop {
-        if let Some(t) = late.classes().unwrap() {
-            break t;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "no class table for a late joiner within 5 s"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let table = late
+        .wait_for_classes(Duration::from_secs(5))
+        .unwrap()
+        .expect("a class table for a late joiner within 5 s");
     assert_eq!((table.bundle_version, table.count), (4, 20));
 
     stop.store(true, Ordering::Relaxed);

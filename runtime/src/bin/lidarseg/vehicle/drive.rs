@@ -281,20 +281,14 @@ fn wait_for_runtime(
     names: &ServiceNames,
     timeout: Duration,
 ) -> anyhow::Result<ClassesMessage> {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if let Some(table) = receiver.classes()? {
-            return Ok(table);
-        }
-        anyhow::ensure!(
-            Instant::now() < deadline,
+    receiver.wait_for_classes(timeout)?.ok_or_else(|| {
+        anyhow::anyhow!(
             "no runtime serves prefix `{}`: no class table on `{}` within {:?}",
             names.prefix,
             names.classes,
             timeout
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+        )
+    })
 }
 
 /// Sends `options.scans` scans from `source` at `options.rate` and collects the labels.
