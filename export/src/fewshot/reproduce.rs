@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use lidarseg_runtime::bundle::manifest::ShotLabels;
-use lidarseg_runtime::bundle::verify::{BundleError, parse_manifest};
+use lidarseg_runtime::bundle::verify::{BundleError, verify};
 
 use super::base::BaseSource;
 use super::config::FewShotConfig;
@@ -128,7 +128,7 @@ pub enum ReproduceError {
         /// That bundle's backbone id.
         expected: String,
     },
-    /// The grid's base bundle's manifest could not be read.
+    /// The grid's base bundle could not be read or does not match its manifest.
     #[error(transparent)]
     Manifest(#[from] BundleError),
     /// A file could not be read or written.
@@ -192,14 +192,13 @@ fn finished_twin(out: &Path, method: Method, shots: usize, seed: u64) -> Option<
         .find(|run| finished_eval(run).is_file())
 }
 
-/// The backbone id of `base` when it is a bundle (its manifest's), which each cell records.
+/// The backbone id of `base` when it is a bundle (its manifest's, the files checked against
+/// it), which each cell records.
 fn base_backbone(base: &BaseSource) -> Result<Option<String>, ReproduceError> {
     let BaseSource::Bundle { dir, .. } = base else {
         return Ok(None);
     };
-    let path = dir.join("manifest.toml");
-    let text = std::fs::read_to_string(&path).map_err(|e| file_error(&path, e))?;
-    Ok(Some(parse_manifest(dir, &text)?.bundle.backbone_id))
+    Ok(Some(verify(dir)?.manifest.bundle.backbone_id))
 }
 
 /// The cell of `method` at `shots` shots and `seed` read back from the finished run `run`,
