@@ -4,7 +4,8 @@
 //! folder imports only from the ones listed before it:
 //!
 //! 1. leaves: typed config files and their errors ([`config`]), atomic file writes ([`fs`]),
-//!    allocation-free latency histograms ([`stats`]);
+//!    the serving process's heap policy ([`heap`]), allocation-free latency histograms
+//!    ([`stats`]);
 //! 2. [`threads`]: the fork-join helper of the hot path and real-time thread placement;
 //! 3. the contract both programs must agree on: the dataset's classes, label map and output
 //!    channels ([`classes`]); points, sensors, scan files and the dataset layout ([`scan`]);
@@ -26,6 +27,7 @@
 
 pub mod config;
 pub mod fs;
+pub mod heap;
 pub mod stats;
 
 pub mod threads;

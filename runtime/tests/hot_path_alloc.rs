@@ -2,6 +2,9 @@
 //! [`Segmenter`] make exactly as many heap allocations as 100 runs of its two tract networks
 //! alone (tract allocates its intermediate tensors inside each run; that count is reported).
 //! Counted by a global allocator wrapper, on this thread only.
+//!
+//! And under the serving heap policy ([`heap::retain_freed_memory`]) those allocations fault
+//! no page: the 100 scans take fewer page faults than scans (about 5,200 a scan without it).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -11,6 +14,7 @@ use lidarseg_runtime::Point;
 use lidarseg_runtime::classes::DatasetClasses;
 use lidarseg_runtime::engine::load::open_full;
 use lidarseg_runtime::engine::segmenter::Segmenter;
+use lidarseg_runtime::heap;
 use lidarseg_runtime::projection::knn::{KnnConfig, KnnRefiner};
 use tract_onnx::prelude::*;
 
@@ -45,6 +49,16 @@ fn allocations() -> u64 {
     ALLOCATIONS.with(Cell::get)
 }
 
+/// Minor page faults of the whole process so far (every network thread included).
+fn page_faults() -> i64 {
+    let mut usage = std::mem::MaybeUninit::<libc::rusage>::zeroed();
+    // SAFETY: getrusage writes one `rusage` into the pointer it is given.
+    let done = unsafe { libc::getrusage(libc::RUSAGE_SELF, usage.as_mut_ptr()) };
+    assert_eq!(done, 0, "getrusage failed");
+    // SAFETY: written by the successful call above.
+    unsafe { usage.assume_init() }.ru_minflt
+}
+
 fn scan(n: usize) -> Vec<Point> {
     (0..n)
         .map(|i| {
@@ -60,14 +74,15 @@ fn scan(n: usize) -> Vec<Point> {
 /// projector's histogram pass).
 #[test]
 fn a_hundred_scans_allocate_only_inside_tract() {
+    let policy = heap::retain_freed_memory().unwrap();
     for bundle in ["synth-base", "synth-base-median"] {
         for threads in [1, 2] {
-            hundred_scans(bundle, threads);
+            hundred_scans(bundle, threads, policy);
         }
     }
 }
 
-fn hundred_scans(name: &str, threads: usize) {
+fn hundred_scans(name: &str, threads: usize, policy: bool) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let bundle = root.join("configs/bundles").join(name);
     let classes = DatasetClasses::load(&root.join("configs/semantic-kitti.toml")).unwrap();
@@ -86,11 +101,12 @@ fn hundred_scans(name: &str, threads: usize) {
         segmenter.process(&points, &mut labels).unwrap();
     }
     let runs = 100;
-    let before = allocations();
+    let (before, faults_before) = (allocations(), page_faults());
     for _ in 0..runs {
         segmenter.process(&points, &mut labels).unwrap();
     }
     let in_process = allocations() - before;
+    let faults = page_faults() - faults_before;
 
     // The same two networks alone, on an input tensor made beforehand.
     let mut networks = open_full(&bundle, threads).unwrap();
@@ -114,9 +130,15 @@ fn hundred_scans(name: &str, threads: usize) {
     }
     let in_tract = allocations() - before;
     println!(
-        "{name}, {threads} network thread(s), {runs} scans: {in_process} allocations through the segmenter, {in_tract} in tract's runs alone ({} per run)",
+        "{name}, {threads} network thread(s), {runs} scans: {in_process} allocations through the segmenter, {in_tract} in tract's runs alone ({} per run); {faults} page faults",
         in_tract / runs
     );
+    if policy {
+        assert!(
+            faults < runs as i64,
+            "{faults} page faults in {runs} scans ({name}, {threads} network threads)"
+        );
+    }
     assert_eq!(
         in_process, in_tract,
         "our code allocated on the hot path ({name}, {threads} network threads)"

@@ -1,6 +1,6 @@
 //! Latency regression tests: `lidarseg bench` in a short mode, asserting only what does not
 //! depend on the machine's speed — every processed scan was the newest available (no
-//! queueing), our own stages stay under 30% of the networks' time in the same run, their
+//! queueing), our own stages stay under 90% of the networks' time in the same run, their
 //! p99 stays within twice their p50, and `--compare` fails naming the figure that
 //! regressed. One test function, so that no other test of this binary runs beside the timed
 //! runs. (Zero allocations on the hot path: `hot_path_alloc.rs`.)
@@ -10,13 +10,14 @@
 //! scans: tract 1.2-1.6, our stages 1.2-1.9 with the helper thread and 1.2-1.8 without).
 //! A stall of our own code (a lock, a page fault, a wake-up per scan) still breaks 2.
 //!
-//! The share bound is 30%: the ratio moves with how fast tract runs on the machine against
-//! our scalar stages. On the 2-core machine with AVX2 only, with the default bundle's networks
-//! at 80 ms, the fastest own stages were 8.9% of them, and 10.5-10.9% on a day when tract ran
-//! them in 48 ms. On a 2-core machine with AVX-512, where tract runs them in 17-19 ms, they are
-//! 18-23% (bundle versions 7 and 8 alike: version 8's per-scan remission median adds 0.3-0.5 ms
-//! of projection), which broke the earlier bound of 15%. A regression that doubles our stages
-//! still fails there, and one that triples them fails on either machine.
+//! The share bound is 90%: the ratio moves with how fast the networks run on the machine
+//! against our scalar stages. On the 2-core machine with AVX2 only, with the default bundle's
+//! networks at 80 ms in tract, the fastest own stages were 8.9% of them, and 10.5-10.9% on a
+//! day when tract ran them in 48 ms. On a 2-core machine with AVX-512 they were 18-23% with
+//! tract's convolutions (networks in 17-19 ms), and are 51-55% with the engine's direct
+//! convolutions (`engine::direct_conv`; networks in 7-10 ms), which broke the earlier bounds
+//! of 15% and 30%. A regression that doubles our stages fails on that machine; on the AVX2
+//! one, where the direct kernel does not run, only one that multiplies them by eight does.
 
 mod common;
 
@@ -30,7 +31,7 @@ use serde_json::Value;
 /// The most our own stages' p99 may be, in multiples of their p50.
 const SPREAD: f64 = 2.0;
 /// The most our own stages' fastest scan may take, as a share of the networks' fastest.
-const SHARE: f64 = 0.30;
+const SHARE: f64 = 0.90;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::network::{Network, NetworkError};
+use super::network::{Convolutions, Network, NetworkError};
 use crate::bundle::manifest::{BundleKind, Manifest, NetworkSpec};
 use crate::bundle::verify::{self, VerifiedBundle};
 
@@ -103,15 +103,13 @@ fn network(
     bundle: &VerifiedBundle,
     spec: &NetworkSpec,
     bytes: &[u8],
-    threads: usize,
+    (threads, convolutions): (usize, Convolutions),
     what: &'static str,
 ) -> Result<Network, LoadError> {
-    let net =
-        Network::from_bytes(&spec.file, bytes, &spec.input_shape, threads).map_err(|source| {
-            LoadError::Network {
-                bundle: bundle.dir.clone(),
-                source,
-            }
+    let net = Network::from_bytes_with(&spec.file, bytes, &spec.input_shape, threads, convolutions)
+        .map_err(|source| LoadError::Network {
+            bundle: bundle.dir.clone(),
+            source,
         })?;
     if net.output_shape() != spec.output_shape.as_slice() {
         return Err(LoadError::OutputShape {
@@ -142,6 +140,16 @@ fn expect_kind(bundle: &VerifiedBundle, expected: BundleKind) -> Result<(), Load
 
 /// Loads both networks of a full bundle for `threads` threads each.
 pub fn load_full(bundle: &VerifiedBundle, threads: usize) -> Result<LoadedBundle, LoadError> {
+    load_full_with(bundle, threads, Convolutions::default())
+}
+
+/// [`load_full`] with the convolutions run by `convolutions` (to compare the two).
+pub fn load_full_with(
+    bundle: &VerifiedBundle,
+    threads: usize,
+    convolutions: Convolutions,
+) -> Result<LoadedBundle, LoadError> {
+    let how = (threads, convolutions);
     expect_kind(bundle, BundleKind::Full)?;
     let (Some(spec), Some(bytes)) = (&bundle.manifest.backbone, &bundle.backbone) else {
         return Err(LoadError::Kind {
@@ -150,12 +158,12 @@ pub fn load_full(bundle: &VerifiedBundle, threads: usize) -> Result<LoadedBundle
             expected: BundleKind::Full,
         });
     };
-    let backbone = network(bundle, spec, bytes, threads, "the head's input")?;
+    let backbone = network(bundle, spec, bytes, how, "the head's input")?;
     let head = network(
         bundle,
         &bundle.manifest.head,
         &bundle.head,
-        threads,
+        how,
         HEAD_PROMISE,
     )?;
     Ok(LoadedBundle {
@@ -190,7 +198,8 @@ pub fn load_head(
             features: features.to_vec(),
         });
     }
-    let head = network(bundle, &manifest.head, &bundle.head, threads, HEAD_PROMISE)?;
+    let how = (threads, Convolutions::default());
+    let head = network(bundle, &manifest.head, &bundle.head, how, HEAD_PROMISE)?;
     Ok(LoadedHead {
         dir: bundle.dir.clone(),
         manifest: manifest.clone(),

@@ -6,6 +6,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use tract_linalg::multithread::Executor;
+
+use super::direct_conv;
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::runtime::RunOptions;
 
@@ -73,6 +75,18 @@ impl NetworkError {
     }
 }
 
+/// Which code runs a network's convolutions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Convolutions {
+    /// Our AVX-512 kernel ([`direct_conv`](super::direct_conv)) for the convolutions it
+    /// takes, with the LeakyReLU and BatchNorm after them; tract's for the others, and for
+    /// all of them on a CPU without AVX-512.
+    #[default]
+    Direct,
+    /// tract's for every convolution: the reference the direct kernel is measured against.
+    Tract,
+}
+
 /// A loaded network: the optimised plan and its reusable run state.
 #[derive(Debug)]
 pub struct Network {
@@ -92,7 +106,19 @@ impl Network {
         input_shape: &[usize],
         threads: usize,
     ) -> Result<Self, NetworkError> {
-        let load = AssertUnwindSafe(|| Self::build(file, bytes, input_shape, threads));
+        Self::from_bytes_with(file, bytes, input_shape, threads, Convolutions::default())
+    }
+
+    /// [`from_bytes`](Self::from_bytes) with the convolutions run by `convolutions`.
+    pub fn from_bytes_with(
+        file: &str,
+        bytes: &[u8],
+        input_shape: &[usize],
+        threads: usize,
+        convolutions: Convolutions,
+    ) -> Result<Self, NetworkError> {
+        let load =
+            AssertUnwindSafe(|| Self::build(file, bytes, input_shape, threads, convolutions));
         std::panic::catch_unwind(load).unwrap_or_else(|panic| {
             let message = panic
                 .downcast_ref::<String>()
@@ -111,6 +137,7 @@ impl Network {
         bytes: &[u8],
         input_shape: &[usize],
         threads: usize,
+        convolutions: Convolutions,
     ) -> Result<Self, NetworkError> {
         let load = |reason: String| NetworkError::Load {
             file: file.to_string(),
@@ -131,7 +158,14 @@ impl Network {
         model
             .set_input_fact(0, f32::fact(input_shape).into())
             .map_err(|e| load(format!("{e:#}")))?;
-        let typed = model.into_optimized().map_err(|e| load(format!("{e:#}")))?;
+        let mut typed = model
+            .into_typed()
+            .and_then(|mut typed| typed.prop_consts().map(|()| typed))
+            .map_err(|e| load(format!("{e:#}")))?;
+        if convolutions == Convolutions::Direct {
+            direct_conv::rewrite(&mut typed).map_err(|e| load(format!("{e:#}")))?;
+        }
+        let typed = typed.into_optimized().map_err(|e| load(format!("{e:#}")))?;
         let fact = typed
             .output_fact(0)
             .map_err(|e| load(format!("{e:#}")))?

@@ -57,6 +57,10 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     env_logger::init();
+    // What one scan frees stays for the next, instead of being faulted in again.
+    if let Err(e) = lidarseg_runtime::heap::retain_freed_memory() {
+        log::warn!("{e}: running under the C library's default heap policy");
+    }
     // iceoryx2 logs to stderr on its own; keep it to errors unless IOX2_LOG_LEVEL says more.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
