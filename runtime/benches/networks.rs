@@ -3,9 +3,11 @@
 //! `compare_onnxruntime.sh`, which times the same ONNX files in onnxruntime right after.
 //!
 //! `cargo bench --workspace --bench networks -- [BUNDLE] [THREADS] [RUNS]`; times the plan
-//! with tract's convolutions and with the engine's direct ones in turn, three rounds, and
-//! prints the medians and how far the two plans' logits are apart; then where one profiled
-//! run of the engine's plan went per tract operator, and its slowest nodes with their kernels.
+//! with tract's convolutions and with the engine's direct ones in turn (and, on a CPU with
+//! AVX-512, with the direct AVX2 kernel, what a CPU with AVX2 only would run), three rounds,
+//! and prints the medians and how far each plan's logits are from tract's; then where one
+//! profiled run of the engine's plan went per tract operator, and its slowest nodes with their
+//! kernels.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -13,6 +15,7 @@ use std::time::{Duration, Instant};
 use tract_onnx::prelude::*;
 
 use lidarseg_runtime::bundle::verify::verify;
+use lidarseg_runtime::engine::direct_conv::Kernel;
 use lidarseg_runtime::engine::load::{LoadedBundle, load_full_with};
 use lidarseg_runtime::engine::network::{Convolutions, by_operator, profile_pair};
 use lidarseg_runtime::projection::{CHANNELS, RangeProjector};
@@ -84,10 +87,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // As the binaries run it: what one run frees stays for the next.
     lidarseg_runtime::heap::retain_freed_memory()?;
     let verified = verify(&bundle)?;
-    let variants = [
-        ("tract", Convolutions::Tract),
-        ("direct", Convolutions::Direct),
-    ];
+    let mut variants = vec![("tract", Convolutions::Tract)];
+    if Kernel::detect() == Some(Kernel::Avx512) && Kernel::Avx2.available() {
+        variants.push(("avx2", Convolutions::Kernel(Kernel::Avx2)));
+    }
+    // The engine's plan last: it is the one profiled below.
+    variants.push(("direct", Convolutions::Direct));
     let mut loaded = variants
         .iter()
         .map(|(_, how)| load_full_with(&verified, threads, *how))
@@ -104,6 +109,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let mut logits = Vec::new();
     for round in 0..ROUNDS {
+        logits.clear();
         for ((name, _), loaded) in variants.iter().zip(&mut loaded) {
             let ([backbone, head, both], out) = time(loaded, &input, runs)?;
             println!(
@@ -112,10 +118,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             logits.push(out);
         }
     }
-    println!(
-        "tract        logits of the direct plan against tract's: {:.2e} apart (relative to the largest)",
-        relative_difference(&logits[0], &logits[1])?
-    );
+    for ((name, _), out) in variants.iter().zip(&logits).skip(1) {
+        println!(
+            "tract        logits of the {name} plan against tract's: {:.2e} apart (relative to the largest)",
+            relative_difference(&logits[0], out)?
+        );
+    }
     let Some(engine) = loaded.last_mut() else {
         return Ok(());
     };

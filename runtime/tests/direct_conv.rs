@@ -1,11 +1,12 @@
 //! The engine's direct convolutions in the shipped bundles' plans: every convolution but the
-//! strided stem is taken on a CPU with AVX-512 (none elsewhere), and the logits agree with
-//! tract's own convolutions on a projected street scan, on one network thread and on two.
+//! strided stem is taken by each kernel this CPU runs (AVX-512, AVX2; none elsewhere), and the
+//! logits agree with tract's own convolutions on a projected street scan, on one network
+//! thread and on two.
 
 use std::path::Path;
 
 use lidarseg_runtime::bundle::verify::verify;
-use lidarseg_runtime::engine::direct_conv;
+use lidarseg_runtime::engine::direct_conv::Kernel;
 use lidarseg_runtime::engine::load::load_full_with;
 use lidarseg_runtime::engine::network::{Convolutions, profile_pair};
 use lidarseg_runtime::projection::{CHANNELS, RangeProjector};
@@ -50,21 +51,23 @@ fn direct_convolutions_give_tracts_logits() {
         let bundle = root.join(bundle);
         for threads in [1, 2] {
             let (reference, none) = logits(&bundle, threads, Convolutions::Tract);
-            let (direct, taken) = logits(&bundle, threads, Convolutions::Direct);
             assert_eq!(none, 0, "{}", bundle.display());
-            // 45 of the backbone's 46 convolutions (not the strided stem) and the head's one.
-            let expected = if direct_conv::available() { 46 } else { 0 };
-            assert_eq!(taken, expected, "{}", bundle.display());
-            let scale = reference.iter().fold(0f32, |m, v| m.max(v.abs()));
-            let diff = reference
-                .iter()
-                .zip(&direct)
-                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-            assert!(
-                diff <= 1e-5 * scale,
-                "{} on {threads} threads: logits {diff} apart, largest {scale}",
-                bundle.display()
-            );
+            for kernel in [Kernel::Avx512, Kernel::Avx2] {
+                let (direct, taken) = logits(&bundle, threads, Convolutions::Kernel(kernel));
+                // 45 of the backbone's 46 convolutions (not the strided stem) and the head's.
+                let expected = if kernel.available() { 46 } else { 0 };
+                assert_eq!(taken, expected, "{} {kernel:?}", bundle.display());
+                let scale = reference.iter().fold(0f32, |m, v| m.max(v.abs()));
+                let diff = reference
+                    .iter()
+                    .zip(&direct)
+                    .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                assert!(
+                    diff <= 1e-5 * scale,
+                    "{} {kernel:?} on {threads} threads: logits {diff} apart, largest {scale}",
+                    bundle.display()
+                );
+            }
         }
     }
 }

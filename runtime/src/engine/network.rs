@@ -78,12 +78,14 @@ impl NetworkError {
 /// Which code runs a network's convolutions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Convolutions {
-    /// Our AVX-512 kernel ([`direct_conv`](super::direct_conv)) for the convolutions it
-    /// takes, with the LeakyReLU and BatchNorm after them; tract's for the others, and for
-    /// all of them on a CPU without AVX-512.
+    /// Our fastest kernel for this CPU ([`direct_conv`](super::direct_conv)) for the
+    /// convolutions it takes, with the LeakyReLU and BatchNorm after them; tract's for the
+    /// others, and for all of them on a CPU with neither AVX-512 nor AVX2.
     #[default]
     Direct,
-    /// tract's for every convolution: the reference the direct kernel is measured against.
+    /// As `Direct`, with the given kernel (to measure the AVX2 one on an AVX-512 CPU).
+    Kernel(direct_conv::Kernel),
+    /// tract's for every convolution: the reference the direct kernels are measured against.
     Tract,
 }
 
@@ -162,8 +164,13 @@ impl Network {
             .into_typed()
             .and_then(|mut typed| typed.prop_consts().map(|()| typed))
             .map_err(|e| load(format!("{e:#}")))?;
-        if convolutions == Convolutions::Direct {
-            direct_conv::rewrite(&mut typed).map_err(|e| load(format!("{e:#}")))?;
+        let kernel = match convolutions {
+            Convolutions::Direct => direct_conv::Kernel::detect(),
+            Convolutions::Kernel(kernel) => Some(kernel),
+            Convolutions::Tract => None,
+        };
+        if let Some(kernel) = kernel {
+            direct_conv::rewrite(&mut typed, kernel).map_err(|e| load(format!("{e:#}")))?;
         }
         let typed = typed.into_optimized().map_err(|e| load(format!("{e:#}")))?;
         let fact = typed

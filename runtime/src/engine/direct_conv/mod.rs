@@ -1,10 +1,10 @@
 //! A tract operator of our own for the network's convolutions: stride-1 NCHW f32
-//! convolutions run by an AVX-512 kernel that reads the input rows in place, with the
-//! LeakyReLU and BatchNorm that follow fused into the same pass ([`kernel`]).
+//! convolutions run by an AVX-512 or AVX2 kernel that reads the input rows in place, with the
+//! LeakyReLU and BatchNorm that follow fused into the same pass ([`Kernel`]).
 //!
 //! tract runs the rest of the plan; [`rewrite`] swaps the convolutions it can take into a
-//! decluttered model before tract optimises it, and leaves every other one (strided,
-//! grouped, quantised, or on a CPU without AVX-512) to tract. The ONNX files are unchanged,
+//! typed model before tract optimises it, and leaves every other one (strided, grouped,
+//! quantised, or on a CPU with neither instruction set) to tract. The ONNX files are unchanged,
 //! so onnxruntime and burn read the same ones.
 
 mod geometry;
@@ -17,13 +17,19 @@ use tract_linalg::multithread::Executor;
 use tract_onnx::tract_core::internal::*;
 
 pub use geometry::{CHANNEL_BLOCK, ConvGeometry, Epilogue, PackedWeights};
-pub use kernel::available;
+pub use kernel::Kernel;
 pub use rewrite::rewrite;
+
+/// Whether this CPU runs one of the kernels.
+pub fn available() -> bool {
+    Kernel::detect().is_some()
+}
 
 /// One convolution (and what is fused after it) as a tract operator: input `[1, in, H, W]`,
 /// output `[1, out, H', W']`, the weights held by the operator.
 #[derive(Debug, Clone)]
 pub struct DirectConv {
+    kernel: Kernel,
     weights: Arc<PackedWeights>,
     epilogue: Arc<Epilogue>,
 }
@@ -39,17 +45,20 @@ impl PartialEq for DirectConv {
 impl Eq for DirectConv {}
 
 impl DirectConv {
-    /// The operator for `weights`, applying `epilogue` to each output point, or `None` if
-    /// this CPU cannot run the kernel or the epilogue does not have one value per channel.
-    pub fn new(weights: PackedWeights, epilogue: Epilogue) -> Option<Self> {
+    /// The operator for `weights`, applying `epilogue` to each output point, run by
+    /// `kernel`, or `None` if this CPU cannot run the kernel or the epilogue does not have
+    /// one value per channel.
+    pub fn new(kernel: Kernel, weights: PackedWeights, epilogue: Epilogue) -> Option<Self> {
         let channels = weights.geometry.out_channels;
         let fits = epilogue.bias.len() >= weights.blocks() * CHANNEL_BLOCK
             && epilogue.scale.len() == channels
             && epilogue.shift.len() == channels
             && epilogue
                 .leaky
-                .is_none_or(|alpha| (0.0..=1.0).contains(&alpha));
-        (available() && fits && weights.geometry.kernel[1] <= kernel::MAX_KERNEL_W).then(|| Self {
+                .is_none_or(|alpha| (0.0..=1.0).contains(&alpha))
+            && weights.geometry.kernel[1] <= kernel::MAX_KERNEL_W;
+        (kernel.available() && fits).then(|| Self {
+            kernel,
             weights: Arc::new(weights),
             epilogue: Arc::new(epilogue),
         })
@@ -70,11 +79,12 @@ impl DirectConv {
         let rows = g.out_h;
         let out = SharedOutput(output.as_mut_ptr());
         let run = |range: std::ops::Range<usize>| {
-            // SAFETY: `available()` was checked in `new`; the slices have the geometry's sizes
-            // (checked by `eval`); each range of rows is written by one call only.
+            // SAFETY: the kernel's availability was checked in `new`; the slices have the
+            // geometry's sizes (checked by `eval`); each range of rows is written by one call.
             #[cfg(target_arch = "x86_64")]
             unsafe {
                 kernel::rows(
+                    self.kernel,
                     &self.weights,
                     &self.epilogue,
                     input.as_ptr(),
@@ -124,7 +134,7 @@ impl Op for DirectConv {
     fn info(&self) -> TractResult<Vec<String>> {
         let g = self.geometry();
         Ok(vec![format!(
-            "{} -> {}, {}x{} dilated {}x{}, {}x{}, leaky {:?} [lidarseg avx512]",
+            "{} -> {}, {}x{} dilated {}x{}, {}x{}, leaky {:?} [lidarseg {}]",
             g.in_channels,
             g.out_channels,
             g.kernel[0],
@@ -133,7 +143,8 @@ impl Op for DirectConv {
             g.dilation[1],
             g.out_h,
             g.out_w,
-            self.epilogue.leaky
+            self.epilogue.leaky,
+            self.kernel.name()
         )])
     }
 
@@ -239,9 +250,21 @@ mod tests {
             .collect()
     }
 
-    /// Runs the operator and the reference on one geometry and returns the largest difference,
-    /// or `None` on a CPU without AVX-512.
+    /// Runs the operator with every kernel this CPU has and the reference on one geometry and
+    /// returns the largest difference, or `None` on a CPU without either kernel.
     fn largest_difference(g: ConvGeometry, leaky: Option<f32>, affine: bool) -> Option<f32> {
+        [Kernel::Avx512, Kernel::Avx2]
+            .into_iter()
+            .filter_map(|kernel| difference(kernel, g.clone(), leaky, affine))
+            .reduce(f32::max)
+    }
+
+    fn difference(
+        kernel: Kernel,
+        g: ConvGeometry,
+        leaky: Option<f32>,
+        affine: bool,
+    ) -> Option<f32> {
         let taps = g.in_channels * g.kernel[0] * g.kernel[1];
         let oihw = values(g.out_channels * taps, 1);
         let input = values(g.in_channels * g.in_h * g.in_w, 2);
@@ -253,7 +276,7 @@ mod tests {
         }
         let expected = reference(&g, &oihw, &epilogue, &input);
         let weights = PackedWeights::pack(g.clone(), &oihw).expect("weights fit");
-        let op = DirectConv::new(weights, epilogue)?;
+        let op = DirectConv::new(kernel, weights, epilogue)?;
         let mut output = vec![f32::NAN; expected.len()];
         op.compute(&input, &mut output);
         Some(
@@ -315,26 +338,29 @@ mod tests {
         let oihw = values(24 * 16 * 9, 1);
         let input = values(16 * 9 * 100, 2);
         let weights = PackedWeights::pack(g, &oihw).expect("weights fit");
-        let Some(op) = DirectConv::new(weights, Epilogue::bias(&values(24, 3))) else {
-            return;
-        };
-        let mut one = vec![0.0; 24 * 9 * 100];
-        op.compute(&input, &mut one);
-        let mut two = vec![f32::NAN; one.len()];
-        tract_linalg::multithread::multithread_tract_scope(Executor::multithread(2), || {
-            op.compute(&input, &mut two);
-        });
-        assert_eq!(one, two);
+        for kernel in [Kernel::Avx512, Kernel::Avx2] {
+            let epilogue = Epilogue::bias(&values(24, 3));
+            let Some(op) = DirectConv::new(kernel, weights.clone(), epilogue) else {
+                continue;
+            };
+            let mut one = vec![0.0; 24 * 9 * 100];
+            op.compute(&input, &mut one);
+            let mut two = vec![f32::NAN; one.len()];
+            tract_linalg::multithread::multithread_tract_scope(Executor::multithread(2), || {
+                op.compute(&input, &mut two);
+            });
+            assert_eq!(one, two, "{kernel:?}");
+        }
     }
 
     #[test]
     fn a_cpu_without_the_kernel_gets_no_operator() {
         let g = geometry([4, 4], [4, 4], [3, 3], [1, 1], [1, 1, 1, 1]);
         let weights = PackedWeights::pack(g.clone(), &values(4 * 4 * 9, 1)).expect("weights fit");
-        assert_eq!(
-            DirectConv::new(weights, Epilogue::bias(&[0.0; 4])).is_some(),
-            available()
-        );
+        for kernel in [Kernel::Avx512, Kernel::Avx2] {
+            let op = DirectConv::new(kernel, weights.clone(), Epilogue::bias(&[0.0; 4]));
+            assert_eq!(op.is_some(), kernel.available(), "{kernel:?}");
+        }
     }
 
     #[test]
@@ -349,7 +375,7 @@ mod tests {
         let weights = PackedWeights::pack(g, &[0.0; 4 * 8 * 9]).expect("weights fit");
         let mut epilogue = Epilogue::bias(&[0.0; 8]);
         epilogue.scale.pop();
-        assert!(DirectConv::new(weights, epilogue).is_none());
+        assert!(DirectConv::new(Kernel::Avx2, weights, epilogue).is_none());
     }
 
     proptest! {

@@ -9,18 +9,18 @@ use tract_onnx::tract_core::ops::element_wise::ElementWiseOp;
 use tract_onnx::tract_core::ops::math::{Add, Mul};
 use tract_onnx::tract_core::ops::nn::{DataFormat, LeakyRelu};
 
-use super::{ConvGeometry, DirectConv, Epilogue, PackedWeights, available};
+use super::{ConvGeometry, DirectConv, Epilogue, Kernel, PackedWeights};
 
-/// Replaces every convolution of `model` (decluttered, concrete shapes) that [`DirectConv`]
-/// computes, and the per-point operations after it, and returns how many it replaced. On a
-/// CPU without the kernel it changes nothing.
-pub fn rewrite(model: &mut TypedModel) -> TractResult<usize> {
-    if !available() {
+/// Replaces every convolution of `model` (typed, concrete shapes, constants propagated) that
+/// [`DirectConv`] computes with `kernel`, and the per-point operations after it, and returns
+/// how many it replaced. On a CPU without the kernel it changes nothing.
+pub fn rewrite(model: &mut TypedModel, kernel: Kernel) -> TractResult<usize> {
+    if !kernel.available() {
         return Ok(0);
     }
     let mut replaced = 0;
     for id in model.eval_order()? {
-        let Some((op, last)) = plan(model, id)? else {
+        let Some((op, last)) = plan(model, id, kernel)? else {
             continue;
         };
         let mut patch = TypedModelPatch::default();
@@ -36,7 +36,11 @@ pub fn rewrite(model: &mut TypedModel) -> TractResult<usize> {
 
 /// The operator for node `id` if it is a convolution [`DirectConv`] takes, with the outlet it
 /// replaces (the convolution's, or the last fused operation's).
-fn plan(model: &TypedModel, id: usize) -> TractResult<Option<(DirectConv, OutletId)>> {
+fn plan(
+    model: &TypedModel,
+    id: usize,
+    kernel: Kernel,
+) -> TractResult<Option<(DirectConv, OutletId)>> {
     let node = model.node(id);
     let Some(conv) = node.op_as::<Conv>() else {
         return Ok(None);
@@ -60,7 +64,7 @@ fn plan(model: &TypedModel, id: usize) -> TractResult<Option<(DirectConv, Outlet
         _ => return Ok(None),
     };
     let input = model.outlet_fact(node.inputs[0])?;
-    let (Some(&[1, channels, h, w]), Some(kernel), Some(bias)) = (
+    let (Some(&[1, channels, h, w]), Some(weights), Some(bias)) = (
         input.shape.as_concrete(),
         model.outlet_fact(node.inputs[1])?.konst.as_ref(),
         model.outlet_fact(node.inputs[2])?.konst.as_ref(),
@@ -68,14 +72,14 @@ fn plan(model: &TypedModel, id: usize) -> TractResult<Option<(DirectConv, Outlet
         return Ok(None);
     };
     if input.datum_type != f32::datum_type()
-        || kernel.datum_type() != f32::datum_type()
+        || weights.datum_type() != f32::datum_type()
         || bias.datum_type() != f32::datum_type()
         || before.len() != 2
         || after.len() != 2
     {
         return Ok(None);
     }
-    let &[out_channels, in_channels, kh, kw] = kernel.shape() else {
+    let &[out_channels, in_channels, kh, kw] = weights.shape() else {
         return Ok(None);
     };
     let dilations = spec.dilations();
@@ -98,13 +102,13 @@ fn plan(model: &TypedModel, id: usize) -> TractResult<Option<(DirectConv, Outlet
     let Some(bias) = per_channel(bias, out_channels) else {
         return Ok(None);
     };
-    let Some(weights) = PackedWeights::pack(geometry, kernel.try_as_plain_ram()?.as_slice()?)
+    let Some(weights) = PackedWeights::pack(geometry, weights.try_as_plain_ram()?.as_slice()?)
     else {
         return Ok(None);
     };
     let mut epilogue = Epilogue::bias(&bias);
     let last = fuse(model, id, out_channels, &mut epilogue)?;
-    Ok(DirectConv::new(weights, epilogue).map(|op| (op, last)))
+    Ok(DirectConv::new(kernel, weights, epilogue).map(|op| (op, last)))
 }
 
 /// Folds the LeakyReLU, then the multiplication, then the addition by per-channel constants
