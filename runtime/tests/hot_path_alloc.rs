@@ -1,6 +1,7 @@
 //! The hot path allocates nothing in our code: after warm-up, 100 scans through the
 //! [`Segmenter`] make exactly as many heap allocations as 100 runs of its two tract networks
-//! alone (tract allocates its intermediate tensors inside each run; that count is reported).
+//! alone (tract allocates its intermediate tensors inside each run, the outputs of the
+//! engine's direct convolutions among them, which are tract operators; that count is reported).
 //! Counted by a global allocator wrapper, on this thread only.
 //!
 //! And under the serving heap policy ([`heap::retain_freed_memory`]) those allocations fault

@@ -78,13 +78,6 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let command: Vec<String> = std::env::args().collect();
-    let command_file = args.out.join("command.txt");
-    lidarseg_runtime::fs::write_atomic(
-        &command_file,
-        format!("{}\n", command.join(" ")).as_bytes(),
-    )
-    .with_context(|| format!("writing {}", command_file.display()))?;
     let mut progress = Progress::new(0);
     let cells = reproduce(&grid, &mut progress, &mut |c| {
         log::info!(
@@ -100,6 +93,15 @@ pub fn run(args: &ReproduceArgs) -> anyhow::Result<()> {
         );
     })
     .with_context(|| format!("reproducing into {}", args.out.display()))?;
+    // Beside the tables it made, and only then: a grid refused half-way (a cell of another
+    // base bundle, say) leaves the command of the committed tables in place.
+    let command: Vec<String> = std::env::args().collect();
+    let command_file = args.out.join("command.txt");
+    lidarseg_runtime::fs::write_atomic(
+        &command_file,
+        format!("{}\n", command.join(" ")).as_bytes(),
+    )
+    .with_context(|| format!("writing {}", command_file.display()))?;
     println!("{}", table_one(&cells, &grid.shots).0);
     println!(
         "tables (table1/2/3 .md .csv), results.json, plot.svg and command.txt written to {}",

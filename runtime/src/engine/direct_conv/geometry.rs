@@ -32,7 +32,7 @@ pub struct ConvGeometry {
 
 impl ConvGeometry {
     /// The geometry for the given input, kernel, dilation and padding (before, after), or
-    /// `None` where the output would be empty.
+    /// `None` where the output would be empty or a size or dilation is zero.
     pub fn new(
         [in_channels, in_h, in_w]: [usize; 3],
         out_channels: usize,
@@ -41,6 +41,10 @@ impl ConvGeometry {
         pad_before: [usize; 2],
         pad_after: [usize; 2],
     ) -> Option<Self> {
+        let sizes = [in_channels, in_h, in_w, out_channels, kernel[0], kernel[1]];
+        if sizes.contains(&0) || dilation.contains(&0) {
+            return None;
+        }
         let out = |axis: usize, len: usize| {
             (len + pad_before[axis] + pad_after[axis])
                 .checked_sub(dilation[axis] * (kernel[axis].checked_sub(1)?))

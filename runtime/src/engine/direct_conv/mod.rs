@@ -155,6 +155,11 @@ impl Op for DirectConv {
     op_as_typed_op!();
 }
 
+/// The output is a new tensor each run, as tract's own operators make theirs: the plan frees
+/// it after its last reader, which may then work in place on it (the residual additions do).
+/// Keeping it from run to run instead (an `OpState` holding it, written again once the plan has
+/// dropped it) saved 38 of the 208 allocations of a scan but took 3-5% longer, the additions
+/// then copying; under the serving heap policy (`heap`) the allocations fault no page.
 impl EvalOp for DirectConv {
     op_out_of_plan!();
 
@@ -361,6 +366,19 @@ mod tests {
             let op = DirectConv::new(kernel, weights.clone(), Epilogue::bias(&[0.0; 4]));
             assert_eq!(op.is_some(), kernel.available(), "{kernel:?}");
         }
+    }
+
+    #[test]
+    fn zero_sizes_and_dilations_have_no_geometry() {
+        let new = |channels: [usize; 3], kernel, dilation| {
+            ConvGeometry::new(channels, 4, kernel, dilation, [1, 1], [1, 1])
+        };
+        assert!(new([4, 4, 4], [3, 3], [1, 1]).is_some());
+        assert!(new([4, 4, 4], [3, 3], [0, 1]).is_none());
+        assert!(new([4, 4, 4], [3, 3], [1, 0]).is_none());
+        assert!(new([4, 4, 4], [0, 3], [1, 1]).is_none());
+        assert!(new([0, 4, 4], [3, 3], [1, 1]).is_none());
+        assert!(new([4, 4, 0], [3, 3], [1, 1]).is_none());
     }
 
     #[test]
