@@ -89,7 +89,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let verified = verify(&bundle)?;
     let mut variants = vec![("tract", Convolutions::Tract)];
     if Kernel::detect() == Some(Kernel::Avx512) && Kernel::Avx2.available() {
-        variants.push(("avx2", Convolutions::Kernel(Kernel::Avx2)));
+        variants.push(("avx2", Convolutions::Avx2));
     }
     // The engine's plan last: it is the one profiled below.
     variants.push(("direct", Convolutions::Direct));

@@ -53,7 +53,7 @@ fn direct_convolutions_give_tracts_logits() {
             let (reference, none) = logits(&bundle, threads, Convolutions::Tract);
             assert_eq!(none, 0, "{}", bundle.display());
             for kernel in [Kernel::Avx512, Kernel::Avx2] {
-                let (direct, taken) = logits(&bundle, threads, Convolutions::Kernel(kernel));
+                let (direct, taken) = logits(&bundle, threads, kernel.into());
                 // 45 of the backbone's 46 convolutions (not the strided stem) and the head's.
                 let expected = if kernel.available() { 46 } else { 0 };
                 assert_eq!(taken, expected, "{} {kernel:?}", bundle.display());

@@ -182,6 +182,23 @@ pub fn load_head(
     features: &[usize],
     threads: usize,
 ) -> Result<LoadedHead, LoadError> {
+    load_head_with(
+        bundle,
+        backbone_id,
+        features,
+        threads,
+        Convolutions::default(),
+    )
+}
+
+/// [`load_head`] with the convolution run by `convolutions`.
+pub fn load_head_with(
+    bundle: &VerifiedBundle,
+    backbone_id: &str,
+    features: &[usize],
+    threads: usize,
+    convolutions: Convolutions,
+) -> Result<LoadedHead, LoadError> {
     expect_kind(bundle, BundleKind::HeadOnly)?;
     let manifest = &bundle.manifest;
     if manifest.bundle.backbone_id != backbone_id {
@@ -198,7 +215,7 @@ pub fn load_head(
             features: features.to_vec(),
         });
     }
-    let how = (threads, Convolutions::default());
+    let how = (threads, convolutions);
     let head = network(bundle, &manifest.head, &bundle.head, how, HEAD_PROMISE)?;
     Ok(LoadedHead {
         dir: bundle.dir.clone(),

@@ -75,18 +75,52 @@ impl NetworkError {
     }
 }
 
-/// Which code runs a network's convolutions.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// Which code runs a network's convolutions (`convolutions` in `configs/runtime.toml`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Convolutions {
     /// Our fastest kernel for this CPU ([`direct_conv`](super::direct_conv)) for the
     /// convolutions it takes, with the LeakyReLU and BatchNorm after them; tract's for the
     /// others, and for all of them on a CPU with neither AVX-512 nor AVX2.
     #[default]
     Direct,
-    /// As `Direct`, with the given kernel (to measure the AVX2 one on an AVX-512 CPU).
-    Kernel(direct_conv::Kernel),
-    /// tract's for every convolution: the reference the direct kernels are measured against.
+    /// As `direct`, with the AVX-512 kernel.
+    Avx512,
+    /// As `direct`, with the AVX2 kernel (to measure it on an AVX-512 CPU).
+    Avx2,
+    /// tract's for every convolution: the reference the direct kernels are measured against,
+    /// and the way back to tract alone without a rebuild.
     Tract,
+}
+
+impl Convolutions {
+    /// The kernel this choice runs on this CPU, if any.
+    pub fn kernel(self) -> Option<direct_conv::Kernel> {
+        match self {
+            Self::Direct => direct_conv::Kernel::detect(),
+            Self::Avx512 => Some(direct_conv::Kernel::Avx512),
+            Self::Avx2 => Some(direct_conv::Kernel::Avx2),
+            Self::Tract => None,
+        }
+    }
+
+    /// Whether this CPU can run the choice: `direct` and `tract` always, a named kernel only
+    /// where its instruction set is present.
+    pub fn runs_here(self) -> bool {
+        match self {
+            Self::Direct | Self::Tract => true,
+            Self::Avx512 | Self::Avx2 => self.kernel().is_some_and(direct_conv::Kernel::available),
+        }
+    }
+}
+
+impl From<direct_conv::Kernel> for Convolutions {
+    fn from(kernel: direct_conv::Kernel) -> Self {
+        match kernel {
+            direct_conv::Kernel::Avx512 => Self::Avx512,
+            direct_conv::Kernel::Avx2 => Self::Avx2,
+        }
+    }
 }
 
 /// A loaded network: the optimised plan and its reusable run state.
@@ -164,12 +198,7 @@ impl Network {
             .into_typed()
             .and_then(|mut typed| typed.prop_consts().map(|()| typed))
             .map_err(|e| load(format!("{e:#}")))?;
-        let kernel = match convolutions {
-            Convolutions::Direct => direct_conv::Kernel::detect(),
-            Convolutions::Kernel(kernel) => Some(kernel),
-            Convolutions::Tract => None,
-        };
-        if let Some(kernel) = kernel {
+        if let Some(kernel) = convolutions.kernel() {
             direct_conv::rewrite(&mut typed, kernel).map_err(|e| load(format!("{e:#}")))?;
         }
         let typed = typed.into_optimized().map_err(|e| load(format!("{e:#}")))?;

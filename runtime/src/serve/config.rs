@@ -10,6 +10,7 @@ use crate::bundle::read::DEFAULT_MAX_FILE_BYTES;
 use crate::bundle::signature::{PublicKey, Trust};
 use crate::bundle::verify::Policy;
 use crate::config::{ConfigError, InvalidValue, read_toml};
+use crate::engine::network::Convolutions;
 use crate::projection::knn::{KnnConfig, KnnScope};
 use crate::threads::realtime::RealtimeConfig;
 
@@ -52,6 +53,11 @@ pub struct RuntimeConfig {
     pub prefix: String,
     /// tract threads per network.
     pub threads: usize,
+    /// Which code runs the networks' convolutions: `direct` (our kernel for this CPU, tract's
+    /// where it has none; the default), `avx512` or `avx2` (that kernel; refused on a CPU
+    /// without it), or `tract` (tract's own: the way back without a rebuild).
+    #[serde(default)]
+    pub convolutions: Convolutions,
     /// Whether a helper thread takes half of our own per-scan stages (projection, argmax,
     /// kNN): the second core, which tract barely uses for this model.
     pub helper_thread: bool,
@@ -108,6 +114,15 @@ impl RuntimeConfig {
             return Err(InvalidValue::new(
                 "threads",
                 format!("{} is not in 1..=16", self.threads),
+            ));
+        }
+        if !self.convolutions.runs_here() {
+            return Err(InvalidValue::new(
+                "convolutions",
+                format!(
+                    "`{}`: this CPU lacks that kernel's instruction set; `direct` picks the fastest it has, `tract` runs tract's own",
+                    format!("{:?}", self.convolutions).to_lowercase()
+                ),
             ));
         }
         if self.bundle_root.as_os_str().is_empty() {
@@ -181,5 +196,40 @@ mod tests {
         let mut bad = config;
         bad.knn.window = 4;
         assert_eq!(bad.validate().unwrap_err().key, "knn.window");
+    }
+
+    #[test]
+    fn convolutions_name_a_kernel_this_cpu_runs_or_are_refused() {
+        use crate::engine::direct_conv::Kernel;
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/runtime.toml");
+        let config = RuntimeConfig::load(&path).unwrap();
+        assert_eq!(config.convolutions, Convolutions::Direct);
+        for choice in [Convolutions::Direct, Convolutions::Tract] {
+            let mut ok = config.clone();
+            ok.convolutions = choice;
+            assert!(ok.validate().is_ok(), "{choice:?}");
+        }
+        for kernel in [Kernel::Avx512, Kernel::Avx2] {
+            let mut named = config.clone();
+            named.convolutions = kernel.into();
+            match named.validate() {
+                Ok(()) => assert!(kernel.available(), "{kernel:?}"),
+                Err(e) => {
+                    assert!(!kernel.available(), "{kernel:?}");
+                    assert_eq!(e.key, "convolutions");
+                }
+            }
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        let tract: RuntimeConfig = toml::from_str(
+            &text.replace(r#"convolutions = "direct""#, r#"convolutions = "tract""#),
+        )
+        .unwrap();
+        assert_eq!(tract.convolutions, Convolutions::Tract);
+        let unknown = toml::from_str::<RuntimeConfig>(
+            &text.replace(r#"convolutions = "direct""#, r#"convolutions = "fast""#),
+        )
+        .unwrap_err();
+        assert!(unknown.to_string().contains("fast"), "{unknown}");
     }
 }

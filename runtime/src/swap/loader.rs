@@ -15,7 +15,8 @@ use crate::bundle::manifest::{BundleKind, Manifest};
 use crate::bundle::root::BundleRoot;
 use crate::bundle::verify::{Policy, verify_with};
 use crate::classes::TrainId;
-use crate::engine::load::{LoadedBundle, load_full, load_head};
+use crate::engine::load::{LoadedBundle, load_full_with, load_head_with};
+use crate::engine::network::Convolutions;
 use crate::engine::segmenter::{ReadyHead, Segmenter, warm_networks};
 use crate::projection::knn::KnnRefiner;
 use crate::threads::realtime::lower_current_thread_priority;
@@ -29,6 +30,8 @@ pub struct LoaderSettings {
     pub root: BundleRoot,
     /// tract threads per network.
     pub threads: usize,
+    /// Which code runs the networks' convolutions.
+    pub convolutions: Convolutions,
     /// kNN refinement of new segmenters.
     pub knn: Option<KnnRefiner>,
     /// The ignore train id.
@@ -271,12 +274,19 @@ impl LoaderState {
                 };
                 match manifest.bundle.kind {
                     BundleKind::Full => {
-                        let mut loaded = load_full(&verified, settings.threads)?;
+                        let mut loaded =
+                            load_full_with(&verified, settings.threads, settings.convolutions)?;
                         warm_networks(&mut loaded).map_err(build_error)?;
                         Ok(Built::Full(Box::new(loaded)))
                     }
                     BundleKind::HeadOnly => {
-                        let head = load_head(&verified, &backbone_id, &features, settings.threads)?;
+                        let head = load_head_with(
+                            &verified,
+                            &backbone_id,
+                            &features,
+                            settings.threads,
+                            settings.convolutions,
+                        )?;
                         Ok(Built::Head(Box::new(
                             ReadyHead::new(head, backbone_spec).map_err(build_error)?,
                         )))

@@ -8,7 +8,7 @@ use anyhow::Context;
 use lidarseg_runtime::bundle::root::BundleRoot;
 use lidarseg_runtime::bundle::verify::verify_with;
 use lidarseg_runtime::classes::DatasetClasses;
-use lidarseg_runtime::engine::load::load_full;
+use lidarseg_runtime::engine::load::load_full_with;
 use lidarseg_runtime::engine::segmenter::Segmenter;
 use lidarseg_runtime::ipc::services::ServiceNames;
 use lidarseg_runtime::ipc::wire::{MAX_CLASSES, stage};
@@ -53,7 +53,8 @@ pub fn load_segmenter(
         config.validate().map_err(|e| e.in_file(config_path))?;
     }
     let classes = DatasetClasses::load(&config.classes)?;
-    let loaded = load_full(&verify_with(bundle, &config.policy())?, config.threads)?;
+    let verified = verify_with(bundle, &config.policy())?;
+    let loaded = load_full_with(&verified, config.threads, config.convolutions)?;
     let knn = knn_of(&config, config_path)?;
     let segmenter = Segmenter::new(loaded, knn, classes.ignore_id(), config.helper_thread)?;
     Ok((config, segmenter))
@@ -91,6 +92,7 @@ pub fn serve_config(
         loader: Some(LoaderSettings {
             root: BundleRoot::new(root)?,
             threads: config.threads,
+            convolutions: config.convolutions,
             knn,
             ignore: segmenter.ignore(),
             helper: config.helper_thread,
