@@ -32,7 +32,8 @@ pub struct ConvGeometry {
 
 impl ConvGeometry {
     /// The geometry for the given input, kernel, dilation and padding (before, after), or
-    /// `None` where the output would be empty or a size or dilation is zero.
+    /// `None` where the output would be empty, a size or dilation is zero, or an extent
+    /// overflows.
     pub fn new(
         [in_channels, in_h, in_w]: [usize; 3],
         out_channels: usize,
@@ -45,9 +46,16 @@ impl ConvGeometry {
         if sizes.contains(&0) || dilation.contains(&0) {
             return None;
         }
+        // Every extent fits an `isize`, the kernels' signed column arithmetic, or there is no
+        // geometry (a hostile file's padding cannot wrap around).
         let out = |axis: usize, len: usize| {
+            let padded = len
+                .checked_add(pad_before[axis])?
+                .checked_add(pad_after[axis])?
+                .checked_add(dilation[axis].checked_mul(kernel[axis])?)?;
+            isize::try_from(padded).ok()?;
             (len + pad_before[axis] + pad_after[axis])
-                .checked_sub(dilation[axis] * (kernel[axis].checked_sub(1)?))
+                .checked_sub(dilation[axis] * (kernel[axis] - 1))
                 .filter(|&n| n > 0)
         };
         Some(Self {

@@ -369,7 +369,7 @@ mod tests {
     }
 
     #[test]
-    fn zero_sizes_and_dilations_have_no_geometry() {
+    fn zero_sizes_dilations_and_overflowing_pads_have_no_geometry() {
         let new = |channels: [usize; 3], kernel, dilation| {
             ConvGeometry::new(channels, 4, kernel, dilation, [1, 1], [1, 1])
         };
@@ -379,6 +379,9 @@ mod tests {
         assert!(new([4, 4, 4], [0, 3], [1, 1]).is_none());
         assert!(new([0, 4, 4], [3, 3], [1, 1]).is_none());
         assert!(new([4, 4, 0], [3, 3], [1, 1]).is_none());
+        let padded = |pad: usize| ConvGeometry::new([4, 4, 4], 4, [3, 3], [1, 1], [pad, 1], [1, 1]);
+        assert!(padded(usize::MAX).is_none());
+        assert!(padded(isize::MAX as usize).is_none());
     }
 
     #[test]
