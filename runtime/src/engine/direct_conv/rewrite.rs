@@ -1,6 +1,7 @@
-//! Swapping tract's convolutions for [`DirectConv`]s in a decluttered model, each with the
-//! LeakyReLU, multiplication and addition by per-channel constants (an inference BatchNorm)
-//! that follow it alone.
+//! Swapping tract's convolutions for [`DirectConv`]s in a typed model (constants propagated,
+//! not yet decluttered: declutter turns 1x1 convolutions into einsums), each with the LeakyReLU,
+//! multiplication and addition by per-channel constants (an inference BatchNorm) that follow it
+//! alone.
 
 use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::binary::{BinMiniOp, TypedBinOp};
