@@ -79,7 +79,7 @@ impl NetworkError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Convolutions {
-    /// Our fastest kernel for this CPU ([`direct_conv`](super::direct_conv)) for the
+    /// Our fastest kernel for this CPU ([`direct_conv`]) for the
     /// convolutions it takes, with the LeakyReLU and BatchNorm after them; tract's for the
     /// others, and for all of them on a CPU with neither AVX-512 nor AVX2.
     #[default]
