@@ -17,7 +17,9 @@ use tract_onnx::prelude::*;
 use lidarseg_runtime::bundle::verify::verify;
 use lidarseg_runtime::engine::direct_conv::Kernel;
 use lidarseg_runtime::engine::load::{LoadedBundle, load_full_with};
-use lidarseg_runtime::engine::network::{Convolutions, by_operator, profile_pair};
+use lidarseg_runtime::engine::network::{
+    Convolutions, by_operator, profile_pair, relative_difference,
+};
 use lidarseg_runtime::projection::{CHANNELS, RangeProjector};
 use lidarseg_runtime::tools::street::street_scan;
 
@@ -55,21 +57,9 @@ fn time(
     ))
 }
 
-/// The largest difference between two tensors, relative to the largest magnitude of `a`.
-fn relative_difference(a: &Tensor, b: &Tensor) -> TractResult<f32> {
-    let (a, b) = (
-        a.try_as_plain_ram()?.as_slice::<f32>()?.to_vec(),
-        b.try_as_plain_ram()?.as_slice::<f32>()?.to_vec(),
-    );
-    let scale = a
-        .iter()
-        .fold(0f32, |m, v| m.max(v.abs()))
-        .max(f32::MIN_POSITIVE);
-    let diff = a
-        .iter()
-        .zip(&b)
-        .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
-    Ok(diff / scale)
+/// The values of an f32 tensor.
+fn values(t: &Tensor) -> TractResult<&[f32]> {
+    t.try_as_plain_ram()?.as_slice::<f32>()
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -121,7 +111,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for ((name, _), out) in variants.iter().zip(&logits).skip(1) {
         println!(
             "tract        logits of the {name} plan against tract's: {:.2e} apart (relative to the largest)",
-            relative_difference(&logits[0], out)?
+            relative_difference(values(out)?, values(&logits[0])?)
         );
     }
     let Some(engine) = loaded.last_mut() else {

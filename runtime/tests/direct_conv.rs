@@ -8,7 +8,7 @@ use std::path::Path;
 use lidarseg_runtime::bundle::verify::verify;
 use lidarseg_runtime::engine::direct_conv::Kernel;
 use lidarseg_runtime::engine::load::load_full_with;
-use lidarseg_runtime::engine::network::{Convolutions, profile_pair};
+use lidarseg_runtime::engine::network::{Convolutions, profile_pair, relative_difference};
 use lidarseg_runtime::projection::{CHANNELS, RangeProjector};
 use lidarseg_runtime::tools::street::street_scan;
 use tract_onnx::prelude::*;
@@ -57,14 +57,10 @@ fn direct_convolutions_give_tracts_logits() {
                 // 45 of the backbone's 46 convolutions (not the strided stem) and the head's.
                 let expected = if kernel.available() { 46 } else { 0 };
                 assert_eq!(taken, expected, "{} {kernel:?}", bundle.display());
-                let scale = reference.iter().fold(0f32, |m, v| m.max(v.abs()));
-                let diff = reference
-                    .iter()
-                    .zip(&direct)
-                    .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                let relative = relative_difference(&direct, &reference);
                 assert!(
-                    diff <= 1e-5 * scale,
-                    "{} {kernel:?} on {threads} threads: logits {diff} apart, largest {scale}",
+                    relative <= 1e-5,
+                    "{} {kernel:?} on {threads} threads: logits {relative:e} apart (relative)",
                     bundle.display()
                 );
             }

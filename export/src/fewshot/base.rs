@@ -22,7 +22,7 @@ use lidarseg_runtime::classes::DatasetClasses;
 use lidarseg_runtime::classes::table::{ChannelRole, ClassTable};
 use lidarseg_runtime::config::ConfigError;
 use lidarseg_runtime::engine::load::{LoadError, load_full};
-use lidarseg_runtime::engine::network::{Network, NetworkError};
+use lidarseg_runtime::engine::network::{Network, NetworkError, relative_difference};
 
 use crate::model::{ModelConfig, SegmentationModel};
 use crate::onnx::model::TailLayout;
@@ -413,17 +413,4 @@ fn probe_input(n: usize) -> Vec<f32> {
 fn host_values(t: Tensor<4>, file: &str) -> Result<Vec<f32>, String> {
     t.try_into_vec_as::<f32>()
         .map_err(|e| format!("reading back burn's values for {file}: {e:?}"))
-}
-
-/// max |a - b| / max |b| (NaN when the lengths differ).
-fn relative_difference(a: &[f32], b: &[f32]) -> f32 {
-    if a.len() != b.len() {
-        return f32::NAN;
-    }
-    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
-    let diff = a
-        .iter()
-        .zip(b)
-        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
-    diff / scale
 }

@@ -6,10 +6,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use tract_linalg::multithread::Executor;
-
-use super::direct_conv;
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::runtime::RunOptions;
+
+use super::direct_conv;
 
 /// Why a network could not be loaded or run.
 #[derive(Debug, thiserror::Error)]
@@ -303,6 +303,25 @@ pub fn profile_pair(
     Ok(nodes)
 }
 
+/// How far a network's output is from a reference output of the same network:
+/// `max |ours - reference| / max |reference|`, NaN when the lengths differ. The one measure
+/// every parity check between two runs of a network uses (tract against burn, a rewritten
+/// bundle against its source, the direct convolutions against tract's).
+pub fn relative_difference(ours: &[f32], reference: &[f32]) -> f32 {
+    if ours.len() != reference.len() {
+        return f32::NAN;
+    }
+    let scale = reference
+        .iter()
+        .fold(0.0f32, |m, v| m.max(v.abs()))
+        .max(1e-6);
+    let diff = ours
+        .iter()
+        .zip(reference)
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    diff / scale
+}
+
 /// The time of one node in [`Network::profile`].
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct NodeTime {
@@ -386,6 +405,13 @@ mod tests {
             detail: String::new(),
             time: Duration::from_millis(ms),
         }
+    }
+
+    #[test]
+    fn relative_difference_is_against_the_reference_and_nan_for_other_lengths() {
+        assert_eq!(relative_difference(&[1.0, 2.5], &[1.0, 2.0]), 0.25);
+        assert_eq!(relative_difference(&[1.0, 2.0], &[1.0, 2.5]), 0.2);
+        assert!(relative_difference(&[1.0], &[1.0, 2.0]).is_nan());
     }
 
     #[test]

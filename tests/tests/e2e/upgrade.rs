@@ -13,6 +13,7 @@ use lidarseg_runtime::bundle::manifest::BundleKind;
 use lidarseg_runtime::bundle::verify::verify;
 use lidarseg_runtime::classes::table::ClassTable;
 use lidarseg_runtime::engine::load::open_full;
+use lidarseg_runtime::engine::network::relative_difference;
 use lidarseg_tests::{dataset_classes, tiny_meta, trained_tiny, write_tiny_bundle};
 use tract_onnx::prelude::*;
 
@@ -74,15 +75,10 @@ fn a_joined_bundle_is_written_again_split_and_served_alike() {
     assert_eq!(new.manifest.sensor, old.manifest.sensor);
     assert_eq!(new.manifest.training, old.manifest.training);
 
-    let (a, b) = (logits(&fixture()), logits(&out));
-    let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let diff = a
-        .iter()
-        .zip(&b)
-        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    let relative = relative_difference(&logits(&out), &logits(&fixture()));
     assert!(
-        diff <= 1e-5 * scale,
-        "served logits differ by {diff} (scale {scale})"
+        relative <= 1e-5,
+        "served logits differ by {relative:e} (relative)"
     );
 
     // Upgrading the upgraded bundle again (already split) keeps its backbone.

@@ -51,11 +51,11 @@ impl ConvGeometry {
         let out = |axis: usize, len: usize| {
             let padded = len
                 .checked_add(pad_before[axis])?
-                .checked_add(pad_after[axis])?
-                .checked_add(dilation[axis].checked_mul(kernel[axis])?)?;
-            isize::try_from(padded).ok()?;
-            (len + pad_before[axis] + pad_after[axis])
-                .checked_sub(dilation[axis] * (kernel[axis] - 1))
+                .checked_add(pad_after[axis])?;
+            let reach = dilation[axis].checked_mul(kernel[axis])?;
+            isize::try_from(padded.checked_add(reach)?).ok()?;
+            padded
+                .checked_sub(reach - dilation[axis])
                 .filter(|&n| n > 0)
         };
         Some(Self {

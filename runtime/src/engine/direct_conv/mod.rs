@@ -20,11 +20,6 @@ pub use geometry::{CHANNEL_BLOCK, ConvGeometry, Epilogue, PackedWeights};
 pub use kernel::Kernel;
 pub use rewrite::rewrite;
 
-/// Whether this CPU runs one of the kernels.
-pub fn available() -> bool {
-    Kernel::detect().is_some()
-}
-
 /// One convolution (and what is fused after it) as a tract operator: input `[1, in, H, W]`,
 /// output `[1, out, H', W']`, the weights held by the operator.
 #[derive(Debug, Clone)]
