@@ -28,7 +28,7 @@ pub struct EvalArgs {
     predictions: Option<PathBuf>,
     /// Also score the model on perturbed scans, one evaluation per perturbation, beside the
     /// unperturbed one: `NAME=VALUE` items (remission-gain, remission-constant,
-    /// remission-noise, remission-dark, beam-dropout, range-noise, ring-elevation), comma
+    /// remission-noise, remission-dark, beam-dropout, range-noise, ring-elevation, tilt), comma
     /// separated; `remission` and `sensor` stand for the standard sets.
     #[arg(long, value_delimiter = ',')]
     perturb: Vec<String>,

@@ -1,6 +1,7 @@
 //! The reference trainers' augmentations of a labelled scan, applied to points before
 //! projection: random point drop, mirror across the x axis (y -> -y) and random translation;
-//! then this project's remission randomisation ([`super::remission`]).
+//! then this project's tilt (a real sensor's ground is rarely level with it) and remission
+//! randomisation ([`super::remission`]).
 
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -8,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use lidarseg_runtime::Point;
 use lidarseg_runtime::config::InvalidValue;
 
+use super::perturb::tilt;
 use super::remission::RemissionAugment;
 
 /// Which augmentations to apply and how strongly (`[augment]` of a training config).
@@ -24,6 +26,14 @@ pub struct AugmentConfig {
     pub drop_probability: f64,
     /// Largest fraction of points dropped (the fraction is drawn uniformly in [0, max]).
     pub drop_max_fraction: f64,
+    /// Probability of tilting the scan (0, the default, for configs written before it).
+    #[serde(default)]
+    pub tilt_probability: f64,
+    /// Largest tilt, degrees: the scan is rotated about a horizontal axis of uniform heading
+    /// by an angle drawn uniformly in [0, max], as a pitched or rolled car or a sloped street
+    /// presents the ground to a real sensor ([`tilt`]).
+    #[serde(default)]
+    pub tilt_max_deg: f32,
     /// Remission randomisation, off when the table is absent.
     #[serde(default)]
     pub remission: RemissionAugment,
@@ -37,6 +47,7 @@ impl AugmentConfig {
             ("augment.translate_probability", self.translate_probability),
             ("augment.drop_probability", self.drop_probability),
             ("augment.drop_max_fraction", self.drop_max_fraction),
+            ("augment.tilt_probability", self.tilt_probability),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return Err(InvalidValue::new(key, format!("{p} must lie in [0, 1]")));
@@ -53,6 +64,12 @@ impl AugmentConfig {
                     "{:?} must be three non-negative numbers",
                     self.translate_max_m
                 ),
+            ));
+        }
+        if !(0.0..=90.0).contains(&self.tilt_max_deg) {
+            return Err(InvalidValue::new(
+                "augment.tilt_max_deg",
+                format!("{} must lie in [0, 90] degrees", self.tilt_max_deg),
             ));
         }
         self.remission.validate()
@@ -77,6 +94,11 @@ impl AugmentConfig {
             for p in points.iter_mut() {
                 p.y = -p.y;
             }
+        }
+        if rng.random_bool(self.tilt_probability) && self.tilt_max_deg > 0.0 {
+            let heading = rng.random_range(0.0..std::f32::consts::TAU);
+            let angle = rng.random_range(0.0..=self.tilt_max_deg).to_radians();
+            tilt(points, heading, angle);
         }
         if rng.random_bool(self.translate_probability) {
             let mut offset = [0.0f32; 3];
@@ -109,6 +131,8 @@ mod tests {
             translate_max_m: [5.0, 3.0, 1.0],
             drop_probability: 0.0,
             drop_max_fraction: 0.5,
+            tilt_probability: 0.0,
+            tilt_max_deg: 3.0,
             remission: RemissionAugment::default(),
         }
     }
@@ -170,11 +194,56 @@ mod tests {
     }
 
     #[test]
+    fn tilt_rotates_the_ground_within_its_bound_and_keeps_labels() {
+        let cfg = AugmentConfig {
+            flip_probability: 0.0,
+            tilt_probability: 1.0,
+            ..config()
+        };
+        let mut steepest = 0.0f32;
+        for seed in 0..20 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut points = vec![
+                Point::new(10.0, 0.0, -1.73, 0.2),
+                Point::new(0.0, 10.0, -1.73, 0.2),
+                Point::new(0.0, 0.0, -1.73, 0.2),
+            ];
+            let mut labels = vec![9, 11, 9];
+            cfg.apply(&mut rng, &mut points, &mut labels);
+            assert_eq!(labels, vec![9, 11, 9]);
+            // The ground's normal after the rotation, from two of its directions.
+            let (o, a, b) = (points[2], points[0], points[1]);
+            let (u, v) = (
+                (a.x - o.x, a.y - o.y, a.z - o.z),
+                (b.x - o.x, b.y - o.y, b.z - o.z),
+            );
+            let n = (
+                u.1 * v.2 - u.2 * v.1,
+                u.2 * v.0 - u.0 * v.2,
+                u.0 * v.1 - u.1 * v.0,
+            );
+            let length = (n.0 * n.0 + n.1 * n.1 + n.2 * n.2).sqrt();
+            let tilt = (n.2 / length).clamp(-1.0, 1.0).acos().to_degrees();
+            assert!(tilt <= 3.0 + 1e-3, "tilted by {tilt} degrees, more than 3");
+            steepest = steepest.max(tilt);
+        }
+        assert!(
+            steepest > 1.0,
+            "20 draws never tilted more than {steepest} degrees"
+        );
+    }
+
+    #[test]
     fn bad_probability_is_refused_with_its_key() {
         let cfg = AugmentConfig {
             flip_probability: 1.5,
             ..config()
         };
         assert_eq!(cfg.validate().unwrap_err().key, "augment.flip_probability");
+        let cfg = AugmentConfig {
+            tilt_max_deg: 120.0,
+            ..config()
+        };
+        assert_eq!(cfg.validate().unwrap_err().key, "augment.tilt_max_deg");
     }
 }

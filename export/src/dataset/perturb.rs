@@ -41,10 +41,16 @@ pub enum Perturbation {
     /// Each ring's elevation shifted by its own Gaussian offset of this standard deviation
     /// (degrees), as a sensor with another beam layout.
     RingElevation(f32),
+    /// The whole scan rotated by this angle (degrees) about a horizontal axis through the
+    /// sensor, in a direction drawn per frame: a car pitched or rolled against the ground, or
+    /// a sloped or cambered street. The simulator's ground is level with the sensor; the road
+    /// ahead of the real KITTI scan's sensor is 2.2 degrees from its horizontal (0.8 pitch, 2.0
+    /// roll), the nuScenes scan's 2.5 ahead and 4.1 behind.
+    Tilt(f32),
 }
 
 /// The command-line names, in [`Perturbation`]'s order.
-const NAMES: [&str; 7] = [
+const NAMES: [&str; 8] = [
     "remission-gain",
     "remission-constant",
     "remission-noise",
@@ -52,6 +58,7 @@ const NAMES: [&str; 7] = [
     "beam-dropout",
     "range-noise",
     "ring-elevation",
+    "tilt",
 ];
 
 /// A perturbation the command line names wrongly.
@@ -82,6 +89,7 @@ impl Perturbation {
             Self::BeamDropout(0.25),
             Self::RangeNoise(0.05),
             Self::RingElevation(0.2),
+            Self::Tilt(2.5),
         ]
     }
 
@@ -94,6 +102,7 @@ impl Perturbation {
             Self::BeamDropout(v) => (NAMES[4], v),
             Self::RangeNoise(v) => (NAMES[5], v),
             Self::RingElevation(v) => (NAMES[6], v),
+            Self::Tilt(v) => (NAMES[7], v),
         }
     }
 
@@ -171,12 +180,33 @@ impl Perturbation {
                     }
                 }
             }
+            Self::Tilt(degrees) => {
+                let heading = rng.random_range(0.0..std::f32::consts::TAU);
+                tilt(points, heading, degrees.to_radians());
+            }
         }
     }
 
     /// A key for perturbing frame `index` of `sequence`.
     pub fn frame_key(sequence: u32, index: u32) -> u64 {
         combine(&[u64::from(sequence), u64::from(index), 0x9e27])
+    }
+}
+
+/// Rotates `points` rigidly by `angle` (radians) about the horizontal axis through the origin
+/// that points along `heading` (radians from x towards y): for a positive angle the points left
+/// of the axis, looking along it, go down and those right of it up.
+pub fn tilt(points: &mut [Point], heading: f32, angle: f32) {
+    let (sh, ch) = heading.sin_cos();
+    let (sa, ca) = angle.sin_cos();
+    for p in points.iter_mut() {
+        // Along the axis (kept), across it (rotated with z).
+        let along = p.x * ch + p.y * sh;
+        let across = -p.x * sh + p.y * ch;
+        let across_rotated = across * ca + p.z * sa;
+        p.z = -across * sa + p.z * ca;
+        p.x = along * ch - across_rotated * sh;
+        p.y = along * sh + across_rotated * ch;
     }
 }
 
@@ -223,6 +253,8 @@ impl FromStr for Perturbation {
             "beam-dropout" => Ok(Self::BeamDropout(share(v)?)),
             "range-noise" => Ok(Self::RangeNoise(v)),
             "ring-elevation" => Ok(Self::RingElevation(v)),
+            "tilt" if v <= 90.0 => Ok(Self::Tilt(v)),
+            "tilt" => Err(err(format!("{v} degrees is more than 90"))),
             other => Err(err(format!(
                 "unknown name `{other}`; expected one of {}",
                 NAMES.join(", ")
@@ -339,5 +371,41 @@ mod tests {
             prop_assert!((q.range() - p.range()).abs() < 1e-3 * p.range().max(1.0));
             prop_assert!((q.y.atan2(q.x) - p.y.atan2(p.x)).abs() < 1e-4);
         }
+
+        #[test]
+        fn tilt_is_rigid_and_tilts_level_ground_by_its_angle(
+            heading in 0.0f32..std::f32::consts::TAU, degrees in 0.0f32..10.0,
+            ground in prop::collection::vec((-40.0f32..40.0, -40.0f32..40.0), 3..20)
+        ) {
+            let mut points: Vec<Point> =
+                ground.iter().map(|&(x, y)| Point::new(x, y, -1.73, 0.2)).collect();
+            let before = points.clone();
+            tilt(&mut points, heading, degrees.to_radians());
+            for (a, b) in before.iter().zip(&points) {
+                prop_assert!((a.range() - b.range()).abs() < 1e-3, "{a:?} -> {b:?}");
+            }
+            let distance = |a: &Point, b: &Point| (a.x - b.x).hypot(a.y - b.y).hypot(a.z - b.z);
+            for i in 1..points.len() {
+                let (d0, d1) = (distance(&before[i - 1], &before[i]), distance(&points[i - 1], &points[i]));
+                prop_assert!((d0 - d1).abs() < 1e-3, "{d0} -> {d1}");
+            }
+            // The ground's normal, from the rotated axes, is `degrees` from vertical.
+            let (sh, ch) = heading.sin_cos();
+            let mut axes = vec![Point::new(ch, sh, 0.0, 0.0), Point::new(-sh, ch, 0.0, 0.0)];
+            tilt(&mut axes, heading, degrees.to_radians());
+            let (u, v) = (axes[0], axes[1]);
+            let nz = u.x * v.y - u.y * v.x;
+            prop_assert!((nz.clamp(-1.0, 1.0).acos().to_degrees() - degrees).abs() < 0.01);
+            prop_assert!(u.z.abs() < 1e-6, "the axis itself stays level");
+        }
+    }
+
+    #[test]
+    fn tilt_lowers_the_left_of_its_axis() {
+        let mut points = vec![Point::new(0.0, 10.0, 0.0, 0.0)];
+        tilt(&mut points, 0.0, 2.0f32.to_radians());
+        assert!((points[0].z + 10.0 * 2.0f32.to_radians().sin()).abs() < 1e-4);
+        let e = "tilt=120".parse::<Perturbation>().unwrap_err();
+        assert!(e.to_string().contains("more than 90"), "{e}");
     }
 }
