@@ -1,7 +1,9 @@
 //! Perturbations of a scan before it is labelled, to measure what a model leans on without
 //! real labels: a model that reads the class from remission collapses when a real sensor's
 //! remission is scaled, flattened, noisy or missing in places; one that needs every ring
-//! breaks when beams drop out or sit at other elevations than the sensor it was trained on.
+//! breaks when beams drop out or sit at other elevations than the sensor it was trained on;
+//! one trained on level ground breaks when the scan is tilted, as every real scan's ground is
+//! a little.
 //!
 //! Each perturbation is drawn from a key (the frame's), so a score under perturbation is
 //! reproducible, and is written `name=value` on the command line (`eval --perturb`).
