@@ -46,8 +46,9 @@ pub enum Perturbation {
     /// The whole scan rotated by this angle (degrees) about a horizontal axis through the
     /// sensor, in a direction drawn per frame: a car pitched or rolled against the ground, or
     /// a sloped or cambered street. The simulator's ground is level with the sensor; the road
-    /// ahead of the real KITTI scan's sensor is 2.2 degrees from its horizontal (0.8 pitch, 2.0
-    /// roll), the nuScenes scan's 2.5 ahead and 4.1 behind.
+    /// ahead of the real KITTI scan's sensor is 2.25 degrees from its horizontal (0.9 pitch, 2.1
+    /// roll), the nuScenes scan's 2.3 ahead and 4.1 behind
+    /// (`export/results/real-scans/ground.py`).
     Tilt(f32),
 }
 
