@@ -392,13 +392,16 @@ mod tests {
                 let (d0, d1) = (distance(&before[i - 1], &before[i]), distance(&points[i - 1], &points[i]));
                 prop_assert!((d0 - d1).abs() < 1e-3, "{d0} -> {d1}");
             }
-            // The ground's normal, from the rotated axes, is `degrees` from vertical.
+            // The ground's normal, from the rotated axes, is `degrees` from vertical. The angle
+            // is read with atan2 of the normal's horizontal and vertical parts: acos of its
+            // vertical part alone loses ~0.03 degrees to f32 rounding near 1.
             let (sh, ch) = heading.sin_cos();
             let mut axes = vec![Point::new(ch, sh, 0.0, 0.0), Point::new(-sh, ch, 0.0, 0.0)];
             tilt(&mut axes, heading, degrees.to_radians());
             let (u, v) = (axes[0], axes[1]);
-            let nz = u.x * v.y - u.y * v.x;
-            prop_assert!((nz.clamp(-1.0, 1.0).acos().to_degrees() - degrees).abs() < 0.01);
+            let (nx, ny, nz) = (u.y * v.z - u.z * v.y, u.z * v.x - u.x * v.z, u.x * v.y - u.y * v.x);
+            let angle = nx.hypot(ny).atan2(nz).to_degrees();
+            prop_assert!((angle - degrees).abs() < 0.01, "{angle} against {degrees}");
             prop_assert!(u.z.abs() < 1e-6, "the axis itself stays level");
         }
     }
