@@ -122,6 +122,8 @@ impl AugmentConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::synth::geometry::Vec3;
+    use crate::test_support::tilt_from_vertical_deg;
     use rand::SeedableRng;
 
     fn config() -> AugmentConfig {
@@ -212,18 +214,8 @@ mod tests {
             cfg.apply(&mut rng, &mut points, &mut labels);
             assert_eq!(labels, vec![9, 11, 9]);
             // The ground's normal after the rotation, from two of its directions.
-            let (o, a, b) = (points[2], points[0], points[1]);
-            let (u, v) = (
-                (a.x - o.x, a.y - o.y, a.z - o.z),
-                (b.x - o.x, b.y - o.y, b.z - o.z),
-            );
-            let n = (
-                u.1 * v.2 - u.2 * v.1,
-                u.2 * v.0 - u.0 * v.2,
-                u.0 * v.1 - u.1 * v.0,
-            );
-            let length = (n.0 * n.0 + n.1 * n.1 + n.2 * n.2).sqrt();
-            let tilt = (n.2 / length).clamp(-1.0, 1.0).acos().to_degrees();
+            let [a, b, o] = [points[0], points[1], points[2]].map(|p| Vec3::new(p.x, p.y, p.z));
+            let tilt = tilt_from_vertical_deg(a - o, b - o);
             assert!(tilt <= 3.0 + 1e-3, "tilted by {tilt} degrees, more than 3");
             steepest = steepest.max(tilt);
         }

@@ -269,6 +269,8 @@ impl FromStr for Perturbation {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::synth::geometry::Vec3;
+    use crate::test_support::tilt_from_vertical_deg;
     use proptest::prelude::*;
 
     fn sensor() -> SensorConfig {
@@ -392,15 +394,12 @@ mod tests {
                 let (d0, d1) = (distance(&before[i - 1], &before[i]), distance(&points[i - 1], &points[i]));
                 prop_assert!((d0 - d1).abs() < 1e-3, "{d0} -> {d1}");
             }
-            // The ground's normal, from the rotated axes, is `degrees` from vertical. The angle
-            // is read with atan2 of the normal's horizontal and vertical parts: acos of its
-            // vertical part alone loses ~0.03 degrees to f32 rounding near 1.
+            // The ground's normal, from the rotated axes, is `degrees` from vertical.
             let (sh, ch) = heading.sin_cos();
             let mut axes = vec![Point::new(ch, sh, 0.0, 0.0), Point::new(-sh, ch, 0.0, 0.0)];
             tilt(&mut axes, heading, degrees.to_radians());
             let (u, v) = (axes[0], axes[1]);
-            let (nx, ny, nz) = (u.y * v.z - u.z * v.y, u.z * v.x - u.x * v.z, u.x * v.y - u.y * v.x);
-            let angle = nx.hypot(ny).atan2(nz).to_degrees();
+            let angle = tilt_from_vertical_deg(Vec3::new(u.x, u.y, u.z), Vec3::new(v.x, v.y, v.z));
             prop_assert!((angle - degrees).abs() < 0.01, "{angle} against {degrees}");
             prop_assert!(u.z.abs() < 1e-6, "the axis itself stays level");
         }
