@@ -5,7 +5,8 @@
 //!
 //! - [`seed`]: the seed mixing every reproducible random stream is keyed by;
 //! - [`synth`]: synthetic SemanticKITTI data; [`import`]: other datasets' scan files in the
-//!   SemanticKITTI layout;
+//!   SemanticKITTI layout; [`holdout`]: labelled scans split by azimuth into a part to
+//!   learn from and a part to score;
 //! - [`stats`]: dataset statistics (pictures of scans are the runtime library's `render`);
 //! - [`dataset`]: training samples and their background loader;
 //! - [`model`]: the SalsaNext network; [`loss`]: its losses;
@@ -21,6 +22,7 @@ pub mod bundle;
 pub mod dataset;
 pub mod eval;
 pub mod fewshot;
+pub mod holdout;
 pub mod import;
 pub mod loss;
 pub mod model;

@@ -43,7 +43,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let perturbations = perturbations(&args.perturb)?;
     let what = args.model.describe();
     if let Some(predictions) = &args.predictions {
-        let classes = DatasetClasses::load(&args.model.classes)?;
+        let classes = DatasetClasses::load_or_built_in(args.model.classes.as_deref())?;
         let dataset = Dataset::open(&args.model.data)?;
         let frames = select_frames(
             &classes,
@@ -85,13 +85,14 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         return write_json(args.json.clone().or(default_json), &plain.scores);
     }
     let mut table = String::from(
-        "\n| perturbation | mIoU_b | change | mIoU_n | mIoU |\n|---|---:|---:|---:|---:|\n",
+        "\n| perturbation | mIoU_b | change | mIoU_b (classes present) | mIoU_n | mIoU |\n|---|---:|---:|---:|---:|---:|\n",
     );
     let row = |name: &str, s: &Scores| {
         format!(
-            "| {name} | {:.1} | {:+.1} | {:.1} | {:.1} |\n",
+            "| {name} | {:.1} | {:+.1} | {:.1} | {:.1} | {:.1} |\n",
             s.miou_base,
             s.miou_base - plain.scores.miou_base,
+            s.miou_base_present,
             s.miou_novel,
             s.miou
         )

@@ -16,7 +16,8 @@ pub struct FineTuneArgs {
     #[command(flatten)]
     adapt: AdaptArgs,
     /// The method: ours, ours-head, lwf, gfss, gfss-dyn, or a Table III loss combination
-    /// (ce, ce+kd, ce+ukd, uce+kd, uce, uce+ukd).
+    /// (ce, ce+kd, ce+ukd, uce+kd, uce, uce+ukd), or ce-all (base training's loss on every label,
+    /// everything trained: for a real scan labelled in full, `configs/train/real-scan.toml`).
     #[arg(long)]
     method: String,
     /// Scans per novel class, drawn from the dataset's training scans.

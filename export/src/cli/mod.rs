@@ -5,6 +5,7 @@ mod eval;
 mod export;
 mod fewshot_args;
 mod finetune;
+mod holdout;
 mod import;
 mod keys;
 mod model_args;
@@ -49,6 +50,9 @@ enum Command {
     /// Adapts a base run or a deployed bundle to the novel classes from a few scans per class
     /// with one method.
     Finetune(finetune::FineTuneArgs),
+    /// Splits labelled scans by azimuth into points to learn from and points to score, so
+    /// that a model adapted on a scan is scored only where it did not learn.
+    Holdout(holdout::HoldoutArgs),
     /// Runs every method at every shot count on the same shots (resumable) and writes the
     /// paper's Tables I-III and a plot.
     Reproduce(reproduce::ReproduceArgs),
@@ -78,6 +82,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(a) => eval::run(&a),
         Command::Predict(a) => predict::run(&a),
         Command::Finetune(a) => finetune::run(&a),
+        Command::Holdout(a) => holdout::run(&a),
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Export(a) => export::run(&a),
         Command::Upgrade(a) => upgrade::run(&a),

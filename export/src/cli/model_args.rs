@@ -15,10 +15,14 @@ pub struct ModelArgs {
     /// A full model bundle: its networks are run by tract, as the runtime serves them.
     #[arg(long)]
     pub bundle: Option<PathBuf>,
-    /// The dataset classes a bundle (or saved predictions) is scored with; a run uses the
-    /// classes file its config names.
-    #[arg(long, default_value = "configs/semantic-kitti.toml")]
-    pub classes: PathBuf,
+    /// The dataset classes a bundle (or saved predictions) is scored with (default:
+    /// SemanticKITTI's, built into the binary); a run uses the classes file its config names.
+    #[arg(long)]
+    pub classes: Option<PathBuf>,
+    /// Project the scans with this sensor config instead of the bundle's own (the same
+    /// weights on another sensor of the same range-image size).
+    #[arg(long, requires = "bundle")]
+    pub sensor: Option<PathBuf>,
     /// The dataset root (SemanticKITTI layout).
     #[arg(long)]
     pub data: PathBuf,
@@ -41,6 +45,7 @@ impl ModelArgs {
             (None, Some(dir)) => Some(ModelSource::Bundle {
                 dir: dir.clone(),
                 classes: self.classes.clone(),
+                sensor: self.sensor.clone(),
             }),
             (None, None) => None,
         }

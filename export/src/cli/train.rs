@@ -1,12 +1,15 @@
 //! `lidarseg-export train-base`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
+use lidarseg_export::fewshot::base::{BaseModel, BaseSource};
+use lidarseg_export::model::ModelConfig;
 use lidarseg_export::run::config::TrainConfig;
+use lidarseg_export::run::device::{inference_device, training_device};
 use lidarseg_export::run::dir::EpochRecord;
-use lidarseg_export::train::base::train_base;
+use lidarseg_export::train::base::{Init, Start, train_base};
 use lidarseg_export::train::steps::TrainObserver;
 
 /// Arguments of `train-base`.
@@ -22,8 +25,13 @@ pub struct TrainBaseArgs {
     #[arg(long)]
     out: PathBuf,
     /// Continue the run in --out from its last checkpoint.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "init")]
     resume: bool,
+    /// Start from the weights and input normalisation of this full base bundle (as `finetune
+    /// --base` reads it back, checked against tract) instead of a random initialisation: a
+    /// change of the recipe continued from the shipped model.
+    #[arg(long)]
+    init: Option<PathBuf>,
     /// Override the config's number of epochs.
     #[arg(long)]
     epochs: Option<usize>,
@@ -112,6 +120,42 @@ impl TrainObserver for Progress {
     }
 }
 
+/// The weights of the full base bundle at `bundle`, read back and checked against tract's
+/// run of its files.
+fn init_from(bundle: &Path, config: &Path, model: &ModelConfig) -> anyhow::Result<Init> {
+    let source = BaseSource::Bundle {
+        dir: bundle.to_path_buf(),
+        config: config.to_path_buf(),
+    };
+    let read = |device| {
+        BaseModel::open(&source, &device).with_context(|| format!("reading {}", bundle.display()))
+    };
+    // Checked on the inference device, where BatchNorm uses its running statistics as tract
+    // does; trained from a copy on the training device.
+    let probe = read(inference_device())?;
+    let base = read(training_device())?;
+    anyhow::ensure!(
+        &base.model_config == model,
+        "{} holds another network than {} names: {:?} against {:?}",
+        bundle.display(),
+        config.display(),
+        base.model_config,
+        model
+    );
+    if let Some(parity) = probe.check_bundle()? {
+        println!(
+            "starting from {}: features within {:.1e}, logits within {:.1e} of tract's (relative)",
+            bundle.display(),
+            parity.features,
+            parity.logits
+        );
+    }
+    Ok(Init {
+        model: base.model,
+        normalization: base.stats.normalization,
+    })
+}
+
 /// Runs `train-base`.
 pub fn run(args: &TrainBaseArgs) -> anyhow::Result<()> {
     let mut config = TrainConfig::load(&args.config)?;
@@ -135,8 +179,13 @@ pub fn run(args: &TrainBaseArgs) -> anyhow::Result<()> {
         config.data.crop_width,
         config.optim.batch_size
     );
+    let start = match (&args.init, args.resume) {
+        (Some(bundle), _) => Start::From(Box::new(init_from(bundle, &args.config, &model)?)),
+        (None, true) => Start::Resume,
+        (None, false) => Start::Fresh,
+    };
     let mut progress = Progress::new(config.optim.epochs);
-    let summary = train_base(&config, &args.data, &args.out, args.resume, &mut progress)
+    let summary = train_base(&config, &args.data, &args.out, start, &mut progress)
         .with_context(|| format!("training into {}", args.out.display()))?;
     println!("{}", summary.scores.to_markdown());
     println!(

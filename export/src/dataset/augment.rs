@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use lidarseg_runtime::Point;
 use lidarseg_runtime::config::InvalidValue;
 
-use super::perturb::tilt;
+use super::perturb::{Relief, tilt};
 use super::remission::RemissionAugment;
 
 /// Which augmentations to apply and how strongly (`[augment]` of a training config).
@@ -34,6 +34,14 @@ pub struct AugmentConfig {
     /// presents the ground to a real sensor ([`tilt`]).
     #[serde(default)]
     pub tilt_max_deg: f32,
+    /// Probability of a rolling ground (0, the default, for configs written before it).
+    #[serde(default)]
+    pub relief_probability: f64,
+    /// Largest amplitude of the rolling ground, metres: every point is raised by a smooth
+    /// field of two waves of 20-80 m, zero under the sensor ([`Relief`]), as the ground of a
+    /// real street rises and falls around the car where the simulator's is two planes.
+    #[serde(default)]
+    pub relief_max_m: f32,
     /// Remission randomisation, off when the table is absent.
     #[serde(default)]
     pub remission: RemissionAugment,
@@ -48,6 +56,7 @@ impl AugmentConfig {
             ("augment.drop_probability", self.drop_probability),
             ("augment.drop_max_fraction", self.drop_max_fraction),
             ("augment.tilt_probability", self.tilt_probability),
+            ("augment.relief_probability", self.relief_probability),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return Err(InvalidValue::new(key, format!("{p} must lie in [0, 1]")));
@@ -70,6 +79,12 @@ impl AugmentConfig {
             return Err(InvalidValue::new(
                 "augment.tilt_max_deg",
                 format!("{} must lie in [0, 90] degrees", self.tilt_max_deg),
+            ));
+        }
+        if !(0.0..=10.0).contains(&self.relief_max_m) {
+            return Err(InvalidValue::new(
+                "augment.relief_max_m",
+                format!("{} must lie in [0, 10] metres", self.relief_max_m),
             ));
         }
         self.remission.validate()
@@ -99,6 +114,9 @@ impl AugmentConfig {
             let heading = rng.random_range(0.0..std::f32::consts::TAU);
             let angle = rng.random_range(0.0..=self.tilt_max_deg).to_radians();
             tilt(points, heading, angle);
+        }
+        if rng.random_bool(self.relief_probability) && self.relief_max_m > 0.0 {
+            Relief::draw(rng, self.relief_max_m).apply(points);
         }
         if rng.random_bool(self.translate_probability) {
             let mut offset = [0.0f32; 3];
@@ -135,6 +153,8 @@ mod tests {
             drop_max_fraction: 0.5,
             tilt_probability: 0.0,
             tilt_max_deg: 3.0,
+            relief_probability: 0.0,
+            relief_max_m: 1.0,
             remission: RemissionAugment::default(),
         }
     }
@@ -237,5 +257,10 @@ mod tests {
             ..config()
         };
         assert_eq!(cfg.validate().unwrap_err().key, "augment.tilt_max_deg");
+        let cfg = AugmentConfig {
+            relief_max_m: -1.0,
+            ..config()
+        };
+        assert_eq!(cfg.validate().unwrap_err().key, "augment.relief_max_m");
     }
 }

@@ -50,10 +50,15 @@ pub enum Perturbation {
     /// roll), the nuScenes scan's 2.3 ahead and 4.1 behind
     /// (`export/results/real-scans/ground.py`).
     Tilt(f32),
+    /// The ground made to roll: every point raised by a smooth field over the ground plane
+    /// of up to this amplitude (metres), two waves of 20-80 m no steeper than 5 degrees, zero under
+    /// the sensor ([`Relief`]). The simulator's ground is two planes; the real SemanticKITTI
+    /// scan's, levelled, falls from the road at the sensor to 0.5 m below it at 25 m and more.
+    Relief(f32),
 }
 
 /// The command-line names, in [`Perturbation`]'s order.
-const NAMES: [&str; 8] = [
+const NAMES: [&str; 9] = [
     "remission-gain",
     "remission-constant",
     "remission-noise",
@@ -62,6 +67,7 @@ const NAMES: [&str; 8] = [
     "range-noise",
     "ring-elevation",
     "tilt",
+    "relief",
 ];
 
 /// A perturbation the command line names wrongly.
@@ -106,6 +112,7 @@ impl Perturbation {
             Self::RangeNoise(v) => (NAMES[5], v),
             Self::RingElevation(v) => (NAMES[6], v),
             Self::Tilt(v) => (NAMES[7], v),
+            Self::Relief(v) => (NAMES[8], v),
         }
     }
 
@@ -187,6 +194,7 @@ impl Perturbation {
                 let heading = rng.random_range(0.0..std::f32::consts::TAU);
                 tilt(points, heading, degrees.to_radians());
             }
+            Self::Relief(amplitude) => Relief::draw(&mut rng, amplitude).apply(points),
         }
     }
 
@@ -210,6 +218,58 @@ pub fn tilt(points: &mut [Point], heading: f32, angle: f32) {
         p.z = -across * sa + p.z * ca;
         p.x = along * ch - across_rotated * sh;
         p.y = along * sh + across_rotated * ch;
+    }
+}
+
+/// Shortest and longest wavelength of a [`Relief`]'s waves, metres: hills and dips of a
+/// street or a verge, not the roughness of its surface.
+pub const RELIEF_WAVELENGTH_M: [f32; 2] = [20.0, 80.0];
+
+/// Steepest slope of one wave of a [`Relief`], as a gradient (5 degrees): streets and verges
+/// are rarely steeper.
+pub const RELIEF_MAX_SLOPE: f32 = 0.087;
+
+/// A rolling ground: a height field over the ground plane, the sum of two plane waves
+/// `a sin(k . (x, y) + phase)` less its value at the sensor, so the ground under the car
+/// stays where it is and the world rises or falls around it. Tilt is its linear part.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Relief {
+    /// Per wave: the wave vector (radians per metre along x and y), amplitude and phase.
+    waves: [([f32; 2], f32, f32); 2],
+}
+
+impl Relief {
+    /// Two waves of random heading, wavelength in [`RELIEF_WAVELENGTH_M`] and amplitude up to
+    /// `amplitude / 2` each (and no steeper than [`RELIEF_MAX_SLOPE`]).
+    pub fn draw<R: rand::Rng>(rng: &mut R, amplitude: f32) -> Self {
+        let [short, long] = RELIEF_WAVELENGTH_M;
+        let mut wave = || {
+            let heading = rng.random_range(0.0..std::f32::consts::TAU);
+            let wavelength = rng.random_range(short..=long);
+            let k = std::f32::consts::TAU / wavelength;
+            let a_max = (0.5 * amplitude).min(RELIEF_MAX_SLOPE / k).max(0.0);
+            let a = rng.random_range(0.0..=a_max);
+            let phase = rng.random_range(0.0..std::f32::consts::TAU);
+            ([k * heading.cos(), k * heading.sin()], a, phase)
+        };
+        Self {
+            waves: [wave(), wave()],
+        }
+    }
+
+    /// The field's height at `(x, y)` relative to the sensor's position.
+    pub fn height(&self, x: f32, y: f32) -> f32 {
+        self.waves
+            .iter()
+            .map(|&([kx, ky], a, phase)| a * ((kx * x + ky * y + phase).sin() - phase.sin()))
+            .sum()
+    }
+
+    /// Raises every point by the field's height under it.
+    pub fn apply(&self, points: &mut [Point]) {
+        for p in points.iter_mut() {
+            p.z += self.height(p.x, p.y);
+        }
     }
 }
 
@@ -258,6 +318,8 @@ impl FromStr for Perturbation {
             "ring-elevation" => Ok(Self::RingElevation(v)),
             "tilt" if v <= 90.0 => Ok(Self::Tilt(v)),
             "tilt" => Err(err(format!("{v} degrees is more than 90"))),
+            "relief" if v <= 10.0 => Ok(Self::Relief(v)),
+            "relief" => Err(err(format!("{v} m is more than 10"))),
             other => Err(err(format!(
                 "unknown name `{other}`; expected one of {}",
                 NAMES.join(", ")
@@ -403,6 +465,36 @@ mod tests {
             prop_assert!((angle - degrees).abs() < 0.01, "{angle} against {degrees}");
             prop_assert!(u.z.abs() < 1e-6, "the axis itself stays level");
         }
+    }
+
+    proptest! {
+        #[test]
+        fn relief_is_zero_under_the_sensor_bounded_and_no_steeper_than_its_limit(
+            seed: u64, amplitude in 0.0f32..3.0, x in -80.0f32..80.0, y in -80.0f32..80.0,
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let relief = Relief::draw(&mut rng, amplitude);
+            prop_assert!(relief.height(0.0, 0.0).abs() < 1e-6);
+            prop_assert!(relief.height(x, y).abs() <= 2.0 * amplitude + 1e-5);
+            // Two waves, each no steeper than the limit: a finite difference of the sum is
+            // within twice it.
+            let step = 0.1;
+            let rise = (relief.height(x + step, y) - relief.height(x, y)).abs() / step;
+            prop_assert!(rise <= 2.0 * RELIEF_MAX_SLOPE + 1e-3, "gradient {rise}");
+            let mut points = vec![Point::new(x, y, -1.73, 0.2)];
+            relief.apply(&mut points);
+            prop_assert!((points[0].z - (-1.73 + relief.height(x, y))).abs() < 1e-5);
+            prop_assert_eq!((points[0].x, points[0].y), (x, y));
+        }
+    }
+
+    #[test]
+    fn relief_reads_back_and_refuses_a_mountain() {
+        let p: Perturbation = "relief=0.5".parse().unwrap();
+        assert_eq!(p, Perturbation::Relief(0.5));
+        assert_eq!(p.to_string().parse::<Perturbation>().unwrap(), p);
+        let e = "relief=20".parse::<Perturbation>().unwrap_err();
+        assert!(e.to_string().contains("more than 10"), "{e}");
     }
 
     #[test]

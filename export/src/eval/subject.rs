@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use lidarseg_runtime::classes::table::TargetPolicy;
 use lidarseg_runtime::classes::{DatasetClasses, SplitName};
 use lidarseg_runtime::scan::dataset::{Dataset, Frame};
+use lidarseg_runtime::scan::sensor::SensorConfig;
 
 use super::bundle::BundleClassifier;
 use super::predict::BurnClassifier;
@@ -30,8 +31,13 @@ pub enum ModelSource {
     Bundle {
         /// The bundle directory.
         dir: PathBuf,
-        /// The dataset classes file (label map, splits).
-        classes: PathBuf,
+        /// The dataset classes file (label map, splits); SemanticKITTI's built-in classes
+        /// where none is given.
+        classes: Option<PathBuf>,
+        /// A sensor config the scans are projected with instead of the bundle's own: the
+        /// same weights on another sensor whose range image has the same size (an Ouster
+        /// OS1-64's field of view for a bundle of the HDL-64E's 64 x 2048).
+        sensor: Option<PathBuf>,
     },
 }
 
@@ -67,12 +73,21 @@ impl Subject {
                 let classifier = BurnClassifier::new(saved.model, inference_device());
                 (Box::new(classifier), source, prepared.dataset)
             }
-            ModelSource::Bundle { dir, classes } => {
-                let classes = DatasetClasses::load(classes).map_err(PrepareError::from)?;
+            ModelSource::Bundle {
+                dir,
+                classes,
+                sensor,
+            } => {
+                let classes = DatasetClasses::load_or_built_in(classes.as_deref())
+                    .map_err(PrepareError::from)?;
                 let (classifier, manifest) = BundleClassifier::open(dir)?;
+                let sensor = match sensor {
+                    Some(path) => projected_as(path, &manifest.sensor)?,
+                    None => manifest.sensor,
+                };
                 let dataset = Dataset::open(data).map_err(PrepareError::from)?;
                 let source = SampleSource {
-                    sensor: manifest.sensor,
+                    sensor,
                     norm: manifest.input.normalization,
                     classes,
                     table: manifest.classes,
@@ -150,6 +165,23 @@ pub fn evaluate_run(
         &FrameSelection::Split(split),
     )?
     .evaluate(knn, None, progress)
+}
+
+/// The sensor config at `path`, which must give the range image `bundle`'s networks take.
+fn projected_as(path: &Path, bundle: &SensorConfig) -> Result<SensorConfig, PrepareError> {
+    let sensor = SensorConfig::load(path)?;
+    if sensor.image != bundle.image {
+        return Err(PrepareError::Mismatch(format!(
+            "{}: a {} x {} range image; the bundle's networks take {} x {} ({})",
+            path.display(),
+            sensor.image.height,
+            sensor.image.width,
+            bundle.image.height,
+            bundle.image.width,
+            bundle.name
+        )));
+    }
+    Ok(sensor)
 }
 
 /// The frames of `dataset` (at `data`) that `selection` names, splits as `classes` defines

@@ -36,6 +36,12 @@ pub struct FewShotConfig {
     /// before this key existed read as `update`.
     #[serde(default)]
     pub batch_norm_statistics: BatchNormStatistics,
+    /// Synthetic training scans of the run's dataset learnt beside the shots (0, the default
+    /// and for runs written before the key: none). Drawn with the run's seed; the shot scans
+    /// are repeated so that they make half of each pass. A real scan learnt with the
+    /// simulator's scans beside it keeps the classes and the variety it lacks.
+    #[serde(default)]
+    pub mix_synthetic: usize,
     /// Optimiser and schedule.
     pub optim: FewShotOptim,
     /// Augmentations of the shot scans.

@@ -21,6 +21,8 @@ use std::time::Instant;
 use burn::module::{Module, ParamGroup};
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Tensor;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use lidarseg_runtime::bundle::manifest::ShotLabels;
@@ -246,6 +248,7 @@ pub fn finetune(
     let valid_frames =
         present_frames(&prepared, SplitName::Valid, job.data).map_err(TrainError::from)?;
     let (frames, shots) = select_shots(job, &prepared)?;
+    let frames = with_synthetic(frames, job, &prepared)?;
 
     let table = ClassTable::with_novel(classes);
     let old = table.len() - table.channels_with(ChannelRole::Novel).len();
@@ -315,6 +318,36 @@ pub fn finetune(
         train_seconds,
         parity,
     })
+}
+
+/// `shots` with `job`'s `mix_synthetic` training scans of its dataset beside them, drawn with
+/// its seed, and each shot repeated so that the shots make half of the frames.
+fn with_synthetic(
+    shots: Arc<[Frame]>,
+    job: &FineTune<'_>,
+    prepared: &Prepared,
+) -> Result<Arc<[Frame]>, FineTuneError> {
+    let mix = job.config.mix_synthetic;
+    if mix == 0 || shots.is_empty() {
+        return Ok(shots);
+    }
+    let train_frames =
+        present_frames(prepared, SplitName::Train, job.data).map_err(TrainError::from)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(job.seed));
+    let drawn = rand::seq::index::sample(&mut rng, train_frames.len(), mix.min(train_frames.len()));
+    let repeats = mix.div_ceil(shots.len());
+    let mut frames: Vec<Frame> = Vec::with_capacity(repeats * shots.len() + drawn.len());
+    for _ in 0..repeats {
+        frames.extend(shots.iter().cloned());
+    }
+    frames.extend(drawn.into_iter().map(|i| train_frames[i].clone()));
+    Ok(Arc::from(frames))
+}
+
+/// The seed of the synthetic scans drawn beside the shots of seed `seed`: a stream of its own,
+/// so that the shots drawn with the seed are the same with or without them.
+fn mix_seed(seed: u64) -> u64 {
+    crate::seed::combine(&[seed, 0x006d_6978])
 }
 
 /// The training frames that are among the `shots` drawn: the frames the run learns from.

@@ -10,7 +10,7 @@ use crate::loss::fewshot::{
     novel_lovasz, plain_cross_entropy, plain_distillation, unbiased_cross_entropy,
     unbiased_distillation,
 };
-use crate::loss::{LossError, Target};
+use crate::loss::{LossError, Target, lovasz_softmax};
 
 /// Which cross-entropy a method trains with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -30,6 +30,15 @@ pub enum Distillation {
     Unbiased,
 }
 
+/// Over which channels a method adds Lovasz-softmax.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lovasz {
+    /// Background and the novel classes, with the unbiased probabilities (ours).
+    Novel,
+    /// Every channel, as base training has it: for shots whose every class is labelled.
+    All,
+}
+
 /// A few-shot method: its losses and what trains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Method {
@@ -39,8 +48,8 @@ pub struct Method {
     pub ce: CrossEntropy,
     /// The distillation, if any.
     pub kd: Option<Distillation>,
-    /// Whether Lovasz-softmax over background + novel is added.
-    pub lovasz: bool,
+    /// The Lovasz-softmax term added, if any.
+    pub lovasz: Option<Lovasz>,
     /// Whether the backbone stays the base model's (only the heads train): the result can be
     /// served as a head-only bundle on the base backbone.
     pub freeze_backbone: bool,
@@ -63,7 +72,7 @@ const fn method(
     name: &'static str,
     ce: CrossEntropy,
     kd: Option<Distillation>,
-    lovasz: bool,
+    lovasz: Option<Lovasz>,
     trains: Trains,
 ) -> Method {
     Method {
@@ -84,18 +93,30 @@ use Distillation::{Plain as Kd, Unbiased as Ukd};
 /// trainable (its base classifier stays frozen). The ablation rows train what the paper's do
 /// where it reports them: its plain-CE row is its GFSS row (the novel head only) and its
 /// CE + KD row its LwF row (everything); the rows it introduces train everything, as `ours`.
-pub const METHODS: [Method; 11] = [
-    method("ours", Uce, Some(Ukd), true, Trains::All),
-    method("ours-head", Uce, Some(Ukd), true, Trains::Heads),
-    method("lwf", Ce, Some(Kd), false, Trains::All),
-    method("gfss", Ce, None, false, Trains::NovelHead),
-    method("gfss-dyn", Ce, None, false, Trains::BackboneAndNovelHead),
-    method("ce", Ce, None, false, Trains::NovelHead),
-    method("ce+kd", Ce, Some(Kd), false, Trains::All),
-    method("ce+ukd", Ce, Some(Ukd), false, Trains::All),
-    method("uce+kd", Uce, Some(Kd), false, Trains::All),
-    method("uce", Uce, None, false, Trains::All),
-    method("uce+ukd", Uce, Some(Ukd), false, Trains::All),
+/// Last, `ce-all`, which is no method of the paper: base training's loss (plain CE and
+/// Lovasz-softmax over every channel) on every label, everything trained, for adapting to a
+/// real street from a scan whose every class is labelled (`--shot-labels all`,
+/// `configs/train/real-scan.toml`), where no distillation should hold the model to what it
+/// did on the simulator.
+pub const METHODS: [Method; 12] = [
+    method("ours", Uce, Some(Ukd), Some(Lovasz::Novel), Trains::All),
+    method(
+        "ours-head",
+        Uce,
+        Some(Ukd),
+        Some(Lovasz::Novel),
+        Trains::Heads,
+    ),
+    method("lwf", Ce, Some(Kd), None, Trains::All),
+    method("gfss", Ce, None, None, Trains::NovelHead),
+    method("gfss-dyn", Ce, None, None, Trains::BackboneAndNovelHead),
+    method("ce", Ce, None, None, Trains::NovelHead),
+    method("ce+kd", Ce, Some(Kd), None, Trains::All),
+    method("ce+ukd", Ce, Some(Ukd), None, Trains::All),
+    method("uce+kd", Uce, Some(Kd), None, Trains::All),
+    method("uce", Uce, None, None, Trains::All),
+    method("uce+ukd", Uce, Some(Ukd), None, Trains::All),
+    method("ce-all", Ce, None, Some(Lovasz::All), Trains::All),
 ];
 
 /// A name `--method` does not know.
@@ -164,8 +185,13 @@ impl Method {
             CrossEntropy::Plain => plain_cross_entropy(logits.clone(), target, weights)?,
             CrossEntropy::Unbiased => unbiased_cross_entropy(logits.clone(), target, old, weights)?,
         };
-        if self.lovasz {
-            loss = loss + novel_lovasz(logits.clone(), target, old)?;
+        match self.lovasz {
+            Some(Lovasz::Novel) => loss = loss + novel_lovasz(logits.clone(), target, old)?,
+            Some(Lovasz::All) => {
+                let probs = burn::tensor::activation::softmax(logits.clone(), 1);
+                loss = loss + lovasz_softmax(probs, target)?;
+            }
+            None => {}
         }
         if let (Some(kd), Some(teacher)) = (self.kd, teacher) {
             let distilled = match kd {
@@ -233,6 +259,7 @@ mod tests {
             "uce+kd",
             "ce+ukd",
             "uce+ukd",
+            "ce-all",
         ] {
             assert_eq!(twins(alone), [alone], "{alone}");
         }

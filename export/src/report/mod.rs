@@ -57,6 +57,7 @@ mod tests {
             seed,
             scores: Scores {
                 miou_base: base,
+                miou_base_present: base,
                 miou_novel: novel,
                 miou: (base * 15.0 + novel * 4.0) / 19.0,
                 accuracy: 90.0,
@@ -65,6 +66,7 @@ mod tests {
                     name: "car".to_string(),
                     role: Role::Novel,
                     iou: Some(novel),
+                    points: 10,
                 }],
                 points: 10,
             },

@@ -12,6 +12,7 @@ use burn::tensor::{Device, Tensor};
 
 use lidarseg_runtime::classes::SplitName;
 use lidarseg_runtime::classes::table::ClassTable;
+use lidarseg_runtime::projection::Normalization;
 use lidarseg_runtime::scan::dataset::Frame;
 
 use super::error::TrainError;
@@ -32,6 +33,9 @@ use crate::run::device::training_device;
 use crate::run::dir::{DataStats, RunDir, read_toml, write_toml};
 use crate::run::prepare::{Prepared, knn_refiner, prepare, present_frames};
 use crate::stats::compute as dataset_stats;
+
+/// The run directory's file of data statistics (normalisation, class weights).
+const DATA_STATS: &str = "data_stats.toml";
 
 /// The base stage's loss of one part of a batch on `device` (weighted CE + Lovasz-softmax,
 /// class weights `weights`), in the form [`Replicas::gradients`] takes: the trainer and the
@@ -74,15 +78,38 @@ pub struct TrainSummary {
     pub epochs_run: usize,
 }
 
+/// Weights a base run starts from instead of a random initialisation, on the training device:
+/// a deployed bundle's (read back by the caller), so that a change of the training recipe continues from the
+/// shipped model instead of repeating its whole schedule.
+#[derive(Debug, Clone)]
+pub struct Init {
+    /// The model, its head over the base classes.
+    pub model: SegmentationModel,
+    /// The input normalisation the model was trained with, kept for the run.
+    pub normalization: Normalization,
+}
+
+/// Where a base run starts.
+#[derive(Debug, Clone)]
+pub enum Start {
+    /// A new model, initialised from the config's seed.
+    Fresh,
+    /// The run directory's last checkpoint.
+    Resume,
+    /// These weights (the run directory must not hold a run yet).
+    From(Box<Init>),
+}
+
 /// Trains the base model of `config` on the dataset at `data` into run directory `out`,
-/// continuing from its last checkpoint when `resume` is set.
+/// from where `start` says.
 pub fn train_base(
     config: &TrainConfig,
     data: &Path,
     out: &Path,
-    resume: bool,
+    start: Start,
     observer: &mut dyn TrainObserver,
 ) -> Result<TrainSummary, TrainError> {
+    let resume = matches!(start, Start::Resume);
     let prepared = prepare(config, data)?;
     let table = ClassTable::base(&prepared.classes);
     let focus = config
@@ -102,13 +129,16 @@ pub fn train_base(
     let policy = config.data.novel_as.policy();
     let train_frames = present_frames(&prepared, SplitName::Train, data)?;
     let valid_frames = present_frames(&prepared, SplitName::Valid, data)?;
-    let stats = data_stats(config, &prepared, &table, &train_frames, &run, resume)?;
+    let mut stats = data_stats(config, &prepared, &table, &train_frames, &run, resume)?;
+    if let Start::From(init) = &start {
+        stats.normalization = init.normalization;
+        write_toml(&run.path(DATA_STATS), &stats)?;
+    }
     run.write_setup(config, &prepared.model, &table)?;
 
     let device = training_device();
     device.seed(config.seed);
-    let (mut state, start_epoch) =
-        starting_point(config, &prepared, &table, &run, resume, &device)?;
+    let (mut state, start_epoch) = starting_point(config, &prepared, &table, &run, start, &device)?;
     let source = prepared.source(stats.normalization, &table, policy);
     let loader = LoaderConfig {
         focus,
@@ -259,7 +289,7 @@ fn data_stats(
     run: &RunDir,
     resume: bool,
 ) -> Result<DataStats, TrainError> {
-    let stats_path = run.path("data_stats.toml");
+    let stats_path = run.path(DATA_STATS);
     if resume && stats_path.is_file() {
         return Ok(read_toml(&stats_path)?);
     }
@@ -293,17 +323,32 @@ fn data_stats(
 }
 
 /// Where training starts on `device`, and after how many epochs: the run's last checkpoint
-/// when resuming a run that has one; else a new model (initialised from the device's seed),
-/// a new optimiser, and nothing done.
+/// when resuming a run that has one; else the given weights or a new model (initialised from
+/// the device's seed), a new optimiser, and nothing done.
 fn starting_point(
     config: &TrainConfig,
     prepared: &Prepared,
     table: &ClassTable,
     run: &RunDir,
-    resume: bool,
+    start: Start,
     device: &Device,
 ) -> Result<(TrainState, usize), TrainError> {
-    if resume && run.has_state() {
+    if let Start::From(init) = start {
+        let heads: Vec<usize> = init.model.heads.iter().map(|h| h.classes()).collect();
+        if heads != [table.len()] {
+            return Err(TrainError::Mismatch(format!(
+                "the initial model's heads have {heads:?} channels; the base classes need one head of {}",
+                table.len()
+            )));
+        }
+        let state = TrainState {
+            model: init.model,
+            optim: optimizer(config),
+            steps: 0,
+        };
+        return Ok((state, 0));
+    }
+    if matches!(start, Start::Resume) && run.has_state() {
         let state = run.state()?;
         let model = load_model(
             &run.path(&state.model),

@@ -151,7 +151,29 @@ impl Role {
     }
 }
 
+/// The text of the repository's `configs/semantic-kitti.toml`, built into the binaries so
+/// that a command run from any directory has the dataset's classes without the file.
+const SEMANTIC_KITTI: &str = include_str!("../../../configs/semantic-kitti.toml");
+
+/// Where [`DatasetClasses::semantic_kitti`] says its classes came from, in errors.
+pub const BUILT_IN_ORIGIN: &str = "<built-in configs/semantic-kitti.toml>";
+
 impl DatasetClasses {
+    /// SemanticKITTI's classes as the repository's `configs/semantic-kitti.toml` defines them,
+    /// from the copy built into the binary.
+    pub fn semantic_kitti() -> Result<Self, ConfigError> {
+        let origin = Path::new(BUILT_IN_ORIGIN);
+        let classes: Self = crate::config::parse_toml(SEMANTIC_KITTI, origin)?;
+        classes.validate().map_err(|e| e.in_file(origin))?;
+        Ok(classes)
+    }
+
+    /// The classes of the file at `path`, or SemanticKITTI's built-in ones where none is
+    /// given.
+    pub fn load_or_built_in(path: Option<&Path>) -> Result<Self, ConfigError> {
+        path.map_or_else(Self::semantic_kitti, Self::load)
+    }
+
     /// Reads and validates the dataset config at `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let classes: Self = read_toml(path)?;

@@ -308,7 +308,7 @@ mod tests {
 
     #[test]
     fn shipped_sensors_load() {
-        for name in ["hdl64", "vlp16", "os1-64"] {
+        for name in ["hdl64", "vlp16", "os1-64", "os1-64-rellis3d", "hdl32"] {
             let s = SensorConfig::load(&configs().join(format!("{name}.toml"))).unwrap();
             assert_eq!(s.name, name);
             s.check_downsampling([16, 16]).unwrap();

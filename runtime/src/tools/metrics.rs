@@ -72,6 +72,13 @@ impl ConfusionMatrix {
         self.counts.iter().sum()
     }
 
+    /// Points whose ground truth is train id `c`.
+    pub fn truth_points(&self, c: TrainId) -> u64 {
+        let n = self.classes;
+        let row = usize::from(c) * n;
+        self.counts[row..row + n].iter().sum()
+    }
+
     /// IoU of train id `c`, `None` where the class is neither present nor predicted.
     pub fn iou(&self, c: TrainId) -> Option<f64> {
         let n = self.classes;
@@ -181,6 +188,11 @@ impl ConfusionMatrix {
 pub struct Scores {
     /// Mean IoU over the base classes.
     pub miou_base: f64,
+    /// Mean IoU over the base classes with ground-truth points: the measure of a single real
+    /// scene, which holds only some classes (a class it lacks but the model predicts counts 0
+    /// in `miou_base`, and not here). Absent in scores written before it was kept.
+    #[serde(default)]
+    pub miou_base_present: f64,
     /// Mean IoU over the novel classes.
     pub miou_novel: f64,
     /// Mean IoU over all classes.
@@ -204,6 +216,9 @@ pub struct ClassScore {
     pub role: Role,
     /// IoU in percent.
     pub iou: Option<f64>,
+    /// Points of the class in the ground truth (0 in scores written before it was kept).
+    #[serde(default)]
+    pub points: u64,
 }
 
 impl Scores {
@@ -219,12 +234,13 @@ impl Scores {
                 name: c.name.clone(),
                 role: classes.role(c.id),
                 iou: matrix.iou(c.id).map(|v| 100.0 * v),
+                points: matrix.truth_points(c.id),
             })
             .collect();
-        let mean = |keep: &dyn Fn(Role) -> bool| {
+        let mean_of = |keep: &dyn Fn(&ClassScore) -> bool| {
             let v: Vec<f64> = per_class
                 .iter()
-                .filter(|c| keep(c.role))
+                .filter(|c| keep(c))
                 .filter_map(|c| c.iou)
                 .collect();
             if v.is_empty() {
@@ -233,8 +249,10 @@ impl Scores {
                 v.iter().sum::<f64>() / v.len() as f64
             }
         };
+        let mean = |keep: &dyn Fn(Role) -> bool| mean_of(&|c| keep(c.role));
         Self {
             miou_base: mean(&|r| r == Role::Base),
+            miou_base_present: mean_of(&|c| c.role == Role::Base && c.points > 0),
             miou_novel: mean(&|r| r == Role::Novel),
             miou: mean(&|_| true),
             accuracy: 100.0 * matrix.accuracy(),
@@ -245,15 +263,20 @@ impl Scores {
 
     /// A Markdown table of per-class IoU followed by the three means.
     pub fn to_markdown(&self) -> String {
-        let mut s = String::from("| class | role | IoU |\n|---|---|---:|\n");
+        let mut s = String::from("| class | role | points | IoU |\n|---|---|---:|---:|\n");
         for c in &self.classes {
             let role = c.role.name();
             let iou = c.iou.map_or("-".to_string(), |v| format!("{v:.1}"));
-            s.push_str(&format!("| {} | {role} | {iou} |\n", c.name));
+            s.push_str(&format!("| {} | {role} | {} | {iou} |\n", c.name, c.points));
         }
+        let present = self
+            .classes
+            .iter()
+            .filter(|c| c.role == Role::Base && c.points > 0)
+            .count();
         s.push_str(&format!(
-            "| **mIoU_b** | | **{:.1}** |\n| **mIoU_n** | | **{:.1}** |\n| **mIoU** | | **{:.1}** |\n",
-            self.miou_base, self.miou_novel, self.miou
+            "| **mIoU_b** | | | **{:.1}** |\n| **mIoU_b, the {present} base classes present** | | | **{:.1}** |\n| **mIoU_n** | | | **{:.1}** |\n| **mIoU** | | | **{:.1}** |\n",
+            self.miou_base, self.miou_base_present, self.miou_novel, self.miou
         ));
         s
     }
@@ -317,6 +340,21 @@ mod tests {
         assert_eq!(s.miou_novel, 0.0);
         assert_eq!(s.classes.iter().filter(|c| c.iou.is_none()).count(), 3);
         assert!((s.miou - 1500.0 / 16.0).abs() < 1e-9);
-        assert!(s.to_markdown().contains("| car | novel | 0.0 |"));
+        assert!(s.to_markdown().contains("| car | novel | 2 | 0.0 |"));
+    }
+
+    #[test]
+    fn a_base_class_the_scene_lacks_counts_only_in_the_mean_over_all_base_classes() {
+        let classes = DatasetClasses::semantic_kitti().unwrap();
+        let base = classes.base_ids();
+        let (a, b) = (base[0], base[1]);
+        let mut m = ConfusionMatrix::new(classes.num_train(), 0);
+        // Class `a` is the scene's only class; a quarter of its points are called `b`.
+        m.add(&[a, a, a, a], &[a, a, a, b]);
+        let s = Scores::of(&m, &classes);
+        assert_eq!(s.miou_base_present, 75.0);
+        assert_eq!(s.miou_base, 37.5);
+        assert_eq!(m.truth_points(a), 4);
+        assert_eq!(m.truth_points(b), 0);
     }
 }

@@ -6,6 +6,7 @@ mod finetune;
 mod focused_crops;
 mod live_swap;
 mod predictions;
+mod real_scans;
 mod segmenter;
 mod synth_dataset;
 mod train_base;

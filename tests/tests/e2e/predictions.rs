@@ -9,7 +9,7 @@ use lidarseg_export::eval::subject::{FrameSelection, ModelSource, Subject};
 use lidarseg_runtime::classes::SplitName;
 use lidarseg_runtime::scan::dataset::Frame;
 use lidarseg_runtime::scan::predictions::{PredictionWriter, prediction_file};
-use lidarseg_tests::{repo, scratch_base_bundle};
+use lidarseg_tests::scratch_base_bundle;
 
 use super::train_base::tiny_dataset;
 
@@ -20,7 +20,8 @@ fn saved_predictions_score_exactly_as_the_in_memory_evaluation() {
     let (_bundle_dir, _model, bundle) = scratch_base_bundle();
     let model = ModelSource::Bundle {
         dir: bundle,
-        classes: repo().join("configs/semantic-kitti.toml"),
+        classes: None,
+        sensor: None,
     };
     let valid = FrameSelection::Split(SplitName::Valid);
     let mut subject = Subject::open(&model, &data, &valid).unwrap();

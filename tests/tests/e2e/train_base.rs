@@ -9,7 +9,7 @@ use lidarseg_export::eval::subject::evaluate_run;
 use lidarseg_export::run::config::TrainConfig;
 use lidarseg_export::run::dir::EpochRecord;
 use lidarseg_export::synth::{SynthConfig, generate};
-use lidarseg_export::train::base::train_base;
+use lidarseg_export::train::base::{Start, train_base};
 use lidarseg_export::train::steps::TrainObserver;
 use lidarseg_runtime::bundle::manifest::BundleKind;
 use lidarseg_runtime::classes::SplitName;
@@ -124,7 +124,7 @@ pub(super) fn tiny_base_run(
         &config(dir, sensor, epochs),
         data,
         &run,
-        false,
+        Start::Fresh,
         &mut Recorder::default(),
     )
     .unwrap();
@@ -144,15 +144,15 @@ fn tiny_base_training_learns_checkpoints_resumes_and_evaluates() {
 
     let mut first = Recorder::default();
     let short = config(dir.path(), &sensor, 2);
-    train_base(&short, &data, &run, false, &mut first).unwrap();
+    train_base(&short, &data, &run, Start::Fresh, &mut first).unwrap();
     assert_eq!(first.epochs.len(), 2);
 
-    let err = train_base(&short, &data, &run, false, &mut Recorder::default()).unwrap_err();
+    let err = train_base(&short, &data, &run, Start::Fresh, &mut Recorder::default()).unwrap_err();
     assert!(err.to_string().contains("--resume"), "{err}");
 
     let mut second = Recorder::default();
     let long = config(dir.path(), &sensor, 8);
-    let summary = train_base(&long, &data, &run, true, &mut second).unwrap();
+    let summary = train_base(&long, &data, &run, Start::Resume, &mut second).unwrap();
     assert_eq!(
         summary.epochs_run, 6,
         "resume continues after the 2 epochs done"
@@ -198,7 +198,7 @@ fn reloaded_checkpoint_reproduces_the_trained_model() {
         &config(dir.path(), &sensor, 2),
         &data,
         &run,
-        false,
+        Start::Fresh,
         &mut Recorder::default(),
     )
     .unwrap();
