@@ -79,8 +79,8 @@ pub struct TrainSummary {
 }
 
 /// Weights a base run starts from instead of a random initialisation, on the training device:
-/// a deployed bundle's (read back by the caller), so that a change of the training recipe continues from the
-/// shipped model instead of repeating its whole schedule.
+/// a deployed bundle's (read back by the caller), so that a change of the training recipe
+/// continues from the shipped model instead of repeating its whole schedule.
 #[derive(Debug, Clone)]
 pub struct Init {
     /// The model, its head over the base classes.
@@ -129,11 +129,19 @@ pub fn train_base(
     let policy = config.data.novel_as.policy();
     let train_frames = present_frames(&prepared, SplitName::Train, data)?;
     let valid_frames = present_frames(&prepared, SplitName::Valid, data)?;
-    let mut stats = data_stats(config, &prepared, &table, &train_frames, &run, resume)?;
-    if let Start::From(init) = &start {
-        stats.normalization = init.normalization;
-        write_toml(&run.path(DATA_STATS), &stats)?;
-    }
+    let given = match &start {
+        Start::From(init) => Some(init.normalization),
+        Start::Fresh | Start::Resume => None,
+    };
+    let stats = data_stats(
+        config,
+        &prepared,
+        &table,
+        &train_frames,
+        &run,
+        resume,
+        given,
+    )?;
     run.write_setup(config, &prepared.model, &table)?;
 
     let device = training_device();
@@ -280,7 +288,8 @@ fn validates_after(config: &TrainConfig, done: usize) -> bool {
 
 /// The run's data statistics: read back from its `data_stats.toml` when resuming a run that
 /// has one (a resumed run keeps its normalisation and weights), else computed from
-/// `train_frames` and the dataset's class counts and written there.
+/// `train_frames` (the normalisation only where none is `given`) and the dataset's class
+/// counts and written there.
 fn data_stats(
     config: &TrainConfig,
     prepared: &Prepared,
@@ -288,17 +297,21 @@ fn data_stats(
     train_frames: &[&Frame],
     run: &RunDir,
     resume: bool,
+    given: Option<Normalization>,
 ) -> Result<DataStats, TrainError> {
     let stats_path = run.path(DATA_STATS);
     if resume && stats_path.is_file() {
         return Ok(read_toml(&stats_path)?);
     }
-    let normalization = channel_statistics(
-        &prepared.sensor,
-        train_frames,
-        config.data.stats_stride,
-        config.data.remission_reference,
-    )?;
+    let normalization = match given {
+        Some(normalization) => normalization,
+        None => channel_statistics(
+            &prepared.sensor,
+            train_frames,
+            config.data.stats_stride,
+            config.data.remission_reference,
+        )?,
+    };
     let counts = dataset_stats(&prepared.dataset, &prepared.classes)?;
     let train_counts = counts
         .split(SplitName::Train)

@@ -6,10 +6,12 @@ use std::path::{Path, PathBuf};
 
 use lidarseg_export::bundle::run::{ExportOptions, export_run};
 use lidarseg_export::eval::subject::evaluate_run;
+use lidarseg_export::run::checkpoint::SavedRun;
 use lidarseg_export::run::config::TrainConfig;
-use lidarseg_export::run::dir::EpochRecord;
+use lidarseg_export::run::device::training_device;
+use lidarseg_export::run::dir::{DataStats, EpochRecord, read_toml};
 use lidarseg_export::synth::{SynthConfig, generate};
-use lidarseg_export::train::base::{Start, train_base};
+use lidarseg_export::train::base::{Init, Start, train_base};
 use lidarseg_export::train::steps::TrainObserver;
 use lidarseg_runtime::bundle::manifest::BundleKind;
 use lidarseg_runtime::classes::SplitName;
@@ -185,6 +187,52 @@ fn tiny_base_training_learns_checkpoints_resumes_and_evaluates() {
     }
     let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
     assert_eq!(metrics.lines().count(), 8);
+}
+
+/// A run started from another model's weights (`train-base --init`) keeps that model's input
+/// normalisation, starts where it stood (a lower first loss than a random initialisation) and
+/// refuses a model whose head does not fit the base classes.
+#[test]
+fn a_run_from_given_weights_starts_from_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sensor, data) = tiny_dataset(dir.path(), 4, 5);
+    let (first_run, second_run) = (dir.path().join("first"), dir.path().join("second"));
+    let cfg = config(dir.path(), &sensor, 2);
+    let mut fresh = Recorder::default();
+    train_base(&cfg, &data, &first_run, Start::Fresh, &mut fresh).unwrap();
+    let saved = SavedRun::load(&first_run, &training_device()).unwrap();
+    let mut normalization = saved.stats.normalization;
+    normalization.means[0] += 0.5;
+    let init = Init {
+        model: saved.model,
+        normalization,
+    };
+    let mut continued = Recorder::default();
+    let one = config(dir.path(), &sensor, 1);
+    let start = Start::From(Box::new(init));
+    train_base(&one, &data, &second_run, start, &mut continued).unwrap();
+    let stats: DataStats = read_toml(&second_run.join("data_stats.toml")).unwrap();
+    assert_eq!(stats.normalization, normalization);
+    assert!(
+        continued.losses[0] < fresh.losses[0],
+        "first loss {} from the trained weights, {} from a random start",
+        continued.losses[0],
+        fresh.losses[0]
+    );
+
+    let wrong = Init {
+        model: lidarseg_tests::trained_tiny(20, 1),
+        normalization,
+    };
+    let err = train_base(
+        &one,
+        &data,
+        &dir.path().join("third"),
+        Start::From(Box::new(wrong)),
+        &mut Recorder::default(),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("[20]"), "{err}");
 }
 
 /// The last checkpoint, reloaded by `eval`, scores exactly what the trainer scored in memory
