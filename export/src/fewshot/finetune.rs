@@ -320,8 +320,9 @@ pub fn finetune(
     })
 }
 
-/// `shots` with `job`'s `mix_synthetic` training scans of its dataset beside them, drawn with
-/// its seed, and each shot repeated so that the shots make half of the frames.
+/// `shots` with `job`'s `mix_synthetic` training scans of its dataset beside them (all of them
+/// where it has fewer), drawn with its seed, and each shot repeated so that the shots make
+/// half of the frames.
 fn with_synthetic(
     shots: Arc<[Frame]>,
     job: &FineTune<'_>,
@@ -335,7 +336,7 @@ fn with_synthetic(
         present_frames(prepared, SplitName::Train, job.data).map_err(TrainError::from)?;
     let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(job.seed));
     let drawn = rand::seq::index::sample(&mut rng, train_frames.len(), mix.min(train_frames.len()));
-    let repeats = mix.div_ceil(shots.len());
+    let repeats = drawn.len().div_ceil(shots.len()).max(1);
     let mut frames: Vec<Frame> = Vec::with_capacity(repeats * shots.len() + drawn.len());
     for _ in 0..repeats {
         frames.extend(shots.iter().cloned());

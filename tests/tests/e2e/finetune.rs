@@ -515,14 +515,9 @@ fn a_grid_resumes_only_in_its_own_shot_label_setting_and_seed_and_shares_twin_ce
     );
 }
 
-#[test]
-fn a_base_run_and_labelled_scans_adapt_too() {
-    let dir = tempfile::tempdir().unwrap();
-    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
-    let base = tiny_base_run(dir.path(), &sensor, &data, 1, "base");
-    let source = BaseSource::Run(base.clone());
-    // The scans a user labelled: sequence 00 of the dataset, in a directory of its own.
-    let labelled = dir.path().join("labelled");
+/// The scans a user labelled: sequence 00 of the dataset at `data`, copied into `dir/labelled`.
+fn labelled_copy(data: &Path, dir: &Path) -> PathBuf {
+    let labelled = dir.join("labelled");
     let from = data.join("sequences/00");
     let to = labelled.join("sequences/00");
     for sub in ["velodyne", "labels"] {
@@ -532,6 +527,53 @@ fn a_base_run_and_labelled_scans_adapt_too() {
             std::fs::copy(&path, to.join(sub).join(path.file_name().unwrap())).unwrap();
         }
     }
+    labelled
+}
+
+/// `mix_synthetic` learns that many of the dataset's training scans beside the labelled ones
+/// (all 8 where it asks for more), which are repeated to half of each pass: one pass over 8
+/// labelled scans and 8 synthetic ones is 8 steps of batch 2, where the labelled alone are 4.
+#[test]
+fn synthetic_scans_are_learnt_beside_labelled_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
+    let base = tiny_base_run(dir.path(), &sensor, &data, 1, "base");
+    let source = BaseSource::Run(base);
+    let labelled = labelled_copy(&data, dir.path());
+    let steps_with = |mix: usize, name: &str| {
+        let mut config = schedule();
+        config.optim.steps = 1;
+        config.optim.passes = 1;
+        config.mix_synthetic = mix;
+        let out = dir.path().join(name);
+        let job = FineTune {
+            base: &source,
+            data: &data,
+            out: &out,
+            method: Method::named("ce-all").unwrap(),
+            shots: Shots::Labelled(&labelled),
+            seed: 3,
+            config: &config,
+        };
+        finetune(&job, &mut Recorder::default()).unwrap();
+        lidarseg_export::run::dir::RunDir::open(&out)
+            .unwrap()
+            .state()
+            .unwrap()
+            .steps
+    };
+    assert_eq!(steps_with(0, "alone"), 4);
+    assert_eq!(steps_with(8, "mixed"), 8);
+    assert_eq!(steps_with(100, "capped"), 8);
+}
+
+#[test]
+fn a_base_run_and_labelled_scans_adapt_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let (sensor, data) = tiny_dataset(dir.path(), 8, 2);
+    let base = tiny_base_run(dir.path(), &sensor, &data, 1, "base");
+    let source = BaseSource::Run(base.clone());
+    let labelled = labelled_copy(&data, dir.path());
     let out = dir.path().join("ours-head");
     let job = FineTune {
         base: &source,
