@@ -4,12 +4,9 @@ use lidarseg_runtime::classes::DatasetClasses;
 
 use crate::synth::geometry::Vec3;
 
-/// The repository's SemanticKITTI class file (`configs/semantic-kitti.toml`), loaded.
+/// The repository's SemanticKITTI classes (`configs/semantic-kitti.toml`, as built in).
 pub(crate) fn semantic_kitti_classes() -> DatasetClasses {
-    DatasetClasses::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/semantic-kitti.toml"),
-    )
-    .expect("configs/semantic-kitti.toml loads")
+    DatasetClasses::semantic_kitti().expect("configs/semantic-kitti.toml loads")
 }
 
 /// Angle in degrees between the vertical and the normal of the plane spanned by `u` and `v`:

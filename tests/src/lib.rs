@@ -41,8 +41,7 @@ pub fn tiny_sensor() -> SensorConfig {
 
 /// The repository's SemanticKITTI classes.
 pub fn dataset_classes() -> DatasetClasses {
-    DatasetClasses::load(&repo().join("configs/semantic-kitti.toml"))
-        .expect("configs/semantic-kitti.toml loads")
+    DatasetClasses::semantic_kitti().expect("configs/semantic-kitti.toml loads")
 }
 
 /// The `tiny` model trained a few SGD steps on an autodiff device, so that weights and

@@ -10,7 +10,7 @@ use crate::loss::fewshot::{
     novel_lovasz, plain_cross_entropy, plain_distillation, unbiased_cross_entropy,
     unbiased_distillation,
 };
-use crate::loss::{LossError, Target, lovasz_softmax};
+use crate::loss::{LossError, Target, softmax_lovasz};
 
 /// Which cross-entropy a method trains with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -187,10 +187,7 @@ impl Method {
         };
         match self.lovasz {
             Some(Lovasz::Novel) => loss = loss + novel_lovasz(logits.clone(), target, old)?,
-            Some(Lovasz::All) => {
-                let probs = burn::tensor::activation::softmax(logits.clone(), 1);
-                loss = loss + lovasz_softmax(probs, target)?;
-            }
+            Some(Lovasz::All) => loss = loss + softmax_lovasz(logits.clone(), target)?,
             None => {}
         }
         if let (Some(kd), Some(teacher)) = (self.kd, teacher) {

@@ -219,8 +219,12 @@ pub fn base_loss(
     weights: Option<&Tensor<1>>,
 ) -> Result<Tensor<1>, LossError> {
     let ce = weighted_cross_entropy(logits.clone(), target, weights)?;
-    let probs = burn::tensor::activation::softmax(logits, 1);
-    Ok(ce + lovasz_softmax(probs, target)?)
+    Ok(ce + softmax_lovasz(logits, target)?)
+}
+
+/// Lovasz-softmax over every channel of `logits`' softmax: the base stage's second term.
+pub fn softmax_lovasz(logits: Tensor<4>, target: &Target) -> Result<Tensor<1>, LossError> {
+    lovasz_softmax(burn::tensor::activation::softmax(logits, 1), target)
 }
 
 #[cfg(test)]

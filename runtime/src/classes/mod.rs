@@ -156,7 +156,7 @@ impl Role {
 const SEMANTIC_KITTI: &str = include_str!("../../../configs/semantic-kitti.toml");
 
 /// Where [`DatasetClasses::semantic_kitti`] says its classes came from, in errors.
-pub const BUILT_IN_ORIGIN: &str = "<built-in configs/semantic-kitti.toml>";
+const BUILT_IN_ORIGIN: &str = "<built-in configs/semantic-kitti.toml>";
 
 impl DatasetClasses {
     /// SemanticKITTI's classes as the repository's `configs/semantic-kitti.toml` defines them,
